@@ -1,0 +1,64 @@
+// alloc_counter.cpp: interposes malloc & co. for the whole process.
+#include "alloc_counter.hpp"
+
+#include <malloc.h>
+
+#include <atomic>
+#include <cstddef>
+
+extern "C" {
+void* __libc_malloc(std::size_t);
+void* __libc_calloc(std::size_t, std::size_t);
+void* __libc_realloc(void*, std::size_t);
+void* __libc_memalign(std::size_t, std::size_t);
+void __libc_free(void*);
+}
+
+namespace {
+std::atomic<bool> g_on{false};
+std::atomic<std::uint64_t> g_allocs{0};
+std::atomic<std::uint64_t> g_frees{0};
+inline void count_alloc() noexcept {
+  if (g_on.load(std::memory_order_relaxed)) g_allocs.fetch_add(1, std::memory_order_relaxed);
+}
+}  // namespace
+
+namespace anomnovic::testing {
+std::uint64_t heap_allocations() noexcept { return g_allocs.load(); }
+std::uint64_t heap_frees() noexcept { return g_frees.load(); }
+void set_heap_counting(bool on) noexcept { g_on.store(on); }
+}  // namespace anomnovic::testing
+
+extern "C" {
+void* malloc(std::size_t n) {
+  count_alloc();
+  return __libc_malloc(n);
+}
+void* calloc(std::size_t a, std::size_t b) {
+  count_alloc();
+  return __libc_calloc(a, b);
+}
+void* realloc(void* p, std::size_t n) {
+  count_alloc();
+  return __libc_realloc(p, n);
+}
+void free(void* p) {
+  if (p != nullptr && g_on.load(std::memory_order_relaxed)) g_frees.fetch_add(1);
+  __libc_free(p);
+}
+void* memalign(std::size_t a, std::size_t n) {
+  count_alloc();
+  return __libc_memalign(a, n);
+}
+void* aligned_alloc(std::size_t a, std::size_t n) {
+  count_alloc();
+  return __libc_memalign(a, n);
+}
+int posix_memalign(void** out, std::size_t a, std::size_t n) {
+  count_alloc();
+  void* p = __libc_memalign(a, n);
+  if (p == nullptr) return 12;  // ENOMEM
+  *out = p;
+  return 0;
+}
+}
