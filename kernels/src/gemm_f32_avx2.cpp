@@ -17,6 +17,9 @@
 // in order, starting from +0, whatever the tile bounds or its position in a micro-tile
 // (partial row blocks use a kernel instantiated for fewer rows; partial column panels compute
 // on the zero padding and store with a mask). Then v = act(acc + bias) + residual.
+// GCC 12 reports false -Wmaybe-uninitialized inside its AVX-512 intrinsic headers
+// (_mm512_undefined_ps in min/max/roundscale/scalef) once they are inlined here.
+#pragma GCC diagnostic ignored "-Wmaybe-uninitialized"
 #include <immintrin.h>
 
 #include <algorithm>

@@ -11,7 +11,7 @@
 #include <cmath>
 #include <cstddef>
 
-#include "kernels_internal.hpp"
+#include "../kernels_internal.hpp"
 
 namespace anomnovic::kernels::ref {
 
