@@ -3,11 +3,12 @@
 // Layouts
 // - Packed B: column panels of kNr = 16 columns; panel p holds B[kk, 16p .. 16p + 15] for
 //   kk = 0..k-1, contiguous ([k][16]); the last panel is zero-padded to 16 columns.
-// - Scratch (per call): packed A for the tile's rows, in blocks of kMr = 6 rows, each block
-//   [k][6] (row r of the block at offset r); then a partial-sum buffer for one column chunk.
+// - Scratch (per call): packed A for the tile's rows and one K block, in blocks of kMr = 6 rows,
+// each block
+//   [kc][6] (row r of the block at offset r); then a partial-sum buffer for one column chunk.
 //
 // Loops (one call = one tile [m0, m1) x [n0, n1)):
-//   pack A (all k) -> for each chunk of kNc columns -> for each K block of kKc
+//   for each chunk of kNc columns -> for each K block of kKc: pack A [m0, m1) x K block
 //     -> for each 16-column panel (B micro-panel kKc x 16 = 32 KiB stays in L1)
 //       -> for each 6-row block: micro-kernel.
 //   Between K blocks the accumulators go to the partial buffer in scratch (never to c, so a
@@ -42,7 +43,7 @@ namespace {
 constexpr int kMr = 6;
 constexpr int kNr = 16;
 constexpr int kKc = 512;  // K block: a B micro-panel is kKc * 16 * 4 B = 32 KiB (L1 is 48 KiB)
-constexpr int kNc = 256;  // column chunk covered by the partial-sum buffer
+constexpr int kNc = 384;  // column chunk covered by the partial-sum buffer (>= kGemmTileN)
 
 inline int round_up(int x, int m) { return (x + m - 1) / m * m; }
 
@@ -218,8 +219,9 @@ void gemm_pack_nn(const float* b, int k, int n, std::ptrdiff_t ldb, float* packe
 
 std::size_t gemm_scratch_floats(int tile_m, int k) {
   const std::size_t rows = static_cast<std::size_t>(round_up(std::max(tile_m, 1), kMr));
-  // packed A (rounded to 16 floats to keep the partial buffer 64-byte aligned) + partials
-  const std::size_t a_floats = (rows * static_cast<std::size_t>(k) + 15) / 16 * 16;
+  // packed A for one K block (rounded to 16 floats to keep the partials 64-byte aligned),
+  // then the partial sums of one column chunk
+  const std::size_t a_floats = (rows * static_cast<std::size_t>(std::min(k, kKc)) + 15) / 16 * 16;
   return a_floats + rows * kNc;
 }
 
@@ -233,13 +235,8 @@ void gemm(const GemmParams& p, int m0, int m1, int n0, int n1, float* scratch) {
   const int k = p.k;
   const int blocks = (rows + kMr - 1) / kMr;
   float* packed_a = scratch;
-  float* part = scratch + (static_cast<std::size_t>(blocks) * kMr * k + 15) / 16 * 16;
-
-  for (int b = 0; b < blocks; ++b) {
-    const int r0 = m0 + b * kMr;
-    pack_a_block(p.a + r0 * p.lda, p.lda, std::min(kMr, m1 - r0), k,
-                 packed_a + static_cast<std::ptrdiff_t>(b) * kMr * k);
-  }
+  float* part =
+      scratch + (static_cast<std::size_t>(blocks) * kMr * std::min(k, kKc) + 15) / 16 * 16;
 
   Epilogue e{&p, 0, 0, lane_mask(8), lane_mask(8), true};
   for (int jc = n0; jc < n1; jc += kNc) {
@@ -249,6 +246,11 @@ void gemm(const GemmParams& p, int m0, int m1, int n0, int n1, float* scratch) {
       const int kc = std::min(kKc, k - pc);
       const bool first = pc == 0;
       const bool last = pc + kKc >= k;
+      for (int b = 0; b < blocks; ++b) {
+        const int r0 = m0 + b * kMr;
+        pack_a_block(p.a + r0 * p.lda + pc, p.lda, std::min(kMr, m1 - r0), kc,
+                     packed_a + static_cast<std::ptrdiff_t>(b) * kMr * kc);
+      }
       for (int jr = jc; jr < jc_end; jr += kNr) {
         const float* bp = p.packed_b + static_cast<std::ptrdiff_t>(jr / kNr) * k * kNr +
                           static_cast<std::ptrdiff_t>(pc) * kNr;
@@ -262,8 +264,7 @@ void gemm(const GemmParams& p, int m0, int m1, int n0, int n1, float* scratch) {
         for (int b = 0; b < blocks; ++b) {
           const int r = std::min(kMr, rows - b * kMr);
           e.row = m0 + b * kMr;
-          const float* ap = packed_a + static_cast<std::ptrdiff_t>(b) * kMr * k +
-                            static_cast<std::ptrdiff_t>(pc) * kMr;
+          const float* ap = packed_a + static_cast<std::ptrdiff_t>(b) * kMr * kc;
           kMicroKernels[r](ap, bp, kc, part_panel + b * kMr * kNr, first, last, e);
         }
       }
