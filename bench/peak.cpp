@@ -36,39 +36,44 @@ constexpr int kUnroll = 4;
   "9]\n\t"                                                                  \
   "vfmadd231ps %[x], %[y], %[" #ACC "10]\n\tvfmadd231ps %[x], %[y], %[" #ACC "11]\n\t"
 
-#define ANOMNOVIC_FMA_OPERANDS(CONSTRAINT)                                              \
-  : [c0] "+" CONSTRAINT(c[0]), [c1] "+" CONSTRAINT(c[1]), [c2] "+" CONSTRAINT(c[2]),            \
-    [c3] "+" CONSTRAINT(c[3]), [c4] "+" CONSTRAINT(c[4]), [c5] "+" CONSTRAINT(c[5]),            \
-    [c6] "+" CONSTRAINT(c[6]), [c7] "+" CONSTRAINT(c[7]), [c8] "+" CONSTRAINT(c[8]),            \
-    [c9] "+" CONSTRAINT(c[9]), [c10] "+" CONSTRAINT(c[10]), [c11] "+" CONSTRAINT(c[11])         \
+#define ANOMNOVIC_FMA_OPERANDS(CONSTRAINT)                                        \
+  : [c0] "+" CONSTRAINT(c0), [c1] "+" CONSTRAINT(c1), [c2] "+" CONSTRAINT(c2),            \
+    [c3] "+" CONSTRAINT(c3), [c4] "+" CONSTRAINT(c4), [c5] "+" CONSTRAINT(c5),            \
+    [c6] "+" CONSTRAINT(c6), [c7] "+" CONSTRAINT(c7), [c8] "+" CONSTRAINT(c8),            \
+    [c9] "+" CONSTRAINT(c9), [c10] "+" CONSTRAINT(c10), [c11] "+" CONSTRAINT(c11)         \
   : [x] CONSTRAINT(x), [y] CONSTRAINT(y)
 
 // Returns a value derived from the accumulators so the work is observable.
 __attribute__((target("avx512f"), noinline)) float fma_loop_zmm(long iters) {
-  __m512 c[kChains];
-  for (auto& v : c) v = _mm512_setzero_ps();
+  // Separate variables, not an array: an array would be stored and reloaded around the asm.
+  __m512 c0 = _mm512_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0, c6 = c0, c7 = c0,
+         c8 = c0, c9 = c0, c10 = c0, c11 = c0;
   const __m512 x = _mm512_set1_ps(0.999999f);
   const __m512 y = _mm512_set1_ps(1e-7f);
   for (long i = 0; i < iters; ++i) {
     asm volatile(ANOMNOVIC_FMA12(c) ANOMNOVIC_FMA12(c) ANOMNOVIC_FMA12(c) ANOMNOVIC_FMA12(c)
                      ANOMNOVIC_FMA_OPERANDS("v"));
   }
-  __m512 s = c[0];
-  for (int k = 1; k < kChains; ++k) s = _mm512_add_ps(s, c[k]);
+  const __m512 s =
+      _mm512_add_ps(_mm512_add_ps(_mm512_add_ps(_mm512_add_ps(c0, c1), _mm512_add_ps(c2, c3)),
+                                  _mm512_add_ps(_mm512_add_ps(c4, c5), _mm512_add_ps(c6, c7))),
+                    _mm512_add_ps(_mm512_add_ps(c8, c9), _mm512_add_ps(c10, c11)));
   return _mm512_reduce_add_ps(s);
 }
 
 __attribute__((target("avx2,fma"), noinline)) float fma_loop_ymm(long iters) {
-  __m256 c[kChains];
-  for (auto& v : c) v = _mm256_setzero_ps();
+  __m256 c0 = _mm256_setzero_ps(), c1 = c0, c2 = c0, c3 = c0, c4 = c0, c5 = c0, c6 = c0, c7 = c0,
+         c8 = c0, c9 = c0, c10 = c0, c11 = c0;
   const __m256 x = _mm256_set1_ps(0.999999f);
   const __m256 y = _mm256_set1_ps(1e-7f);
   for (long i = 0; i < iters; ++i) {
     asm volatile(ANOMNOVIC_FMA12(c) ANOMNOVIC_FMA12(c) ANOMNOVIC_FMA12(c) ANOMNOVIC_FMA12(c)
                      ANOMNOVIC_FMA_OPERANDS("x"));
   }
-  __m256 s = c[0];
-  for (int k = 1; k < kChains; ++k) s = _mm256_add_ps(s, c[k]);
+  const __m256 s =
+      _mm256_add_ps(_mm256_add_ps(_mm256_add_ps(_mm256_add_ps(c0, c1), _mm256_add_ps(c2, c3)),
+                                  _mm256_add_ps(_mm256_add_ps(c4, c5), _mm256_add_ps(c6, c7))),
+                    _mm256_add_ps(_mm256_add_ps(c8, c9), _mm256_add_ps(c10, c11)));
   alignas(32) float out[8];
   _mm256_store_ps(out, s);
   return out[0] + out[7];
