@@ -119,9 +119,10 @@ inline void store_c(const Epilogue& e, __m512 (&acc)[kMr][2]) {
 }
 
 // R rows x 32 columns over kc steps. ap: [kc][kMr], bp: [kc][32]. part: R x 32 partial sums.
+// b_next: the next B micro-panel (same K block), prefetched into L2 while this one runs.
 template <int R>
-void micro_kernel(const float* ap, const float* bp, int kc, float* part, bool first, bool last,
-                  const Epilogue& e) {
+void micro_kernel(const float* ap, const float* bp, const float* b_next, int kc, float* part,
+                  bool first, bool last, const Epilogue& e) {
   __m512 acc[kMr][2];
 #pragma GCC unroll 12
   for (int r = 0; r < R; ++r) {
@@ -138,6 +139,9 @@ void micro_kernel(const float* ap, const float* bp, int kc, float* part, bool fi
     const __m512 b0 = _mm512_loadu_ps(bp);
     const __m512 b1 = _mm512_loadu_ps(bp + 16);
     _mm_prefetch(reinterpret_cast<const char*>(ap + 8 * kMr), _MM_HINT_T0);
+    _mm_prefetch(reinterpret_cast<const char*>(b_next), _MM_HINT_T1);
+    _mm_prefetch(reinterpret_cast<const char*>(b_next + 16), _MM_HINT_T1);
+    b_next += kNr;
 #pragma GCC unroll 12
     for (int r = 0; r < R; ++r) {
       const __m512 av = _mm512_set1_ps(ap[r]);
@@ -158,7 +162,8 @@ void micro_kernel(const float* ap, const float* bp, int kc, float* part, bool fi
   }
 }
 
-using MicroKernel = void (*)(const float*, const float*, int, float*, bool, bool, const Epilogue&);
+using MicroKernel = void (*)(const float*, const float*, const float*, int, float*, bool, bool,
+                             const Epilogue&);
 constexpr MicroKernel kMicroKernels[kMr + 1] = {
     nullptr,          micro_kernel<1>,  micro_kernel<2>,  micro_kernel<3>, micro_kernel<4>,
     micro_kernel<5>,  micro_kernel<6>,  micro_kernel<7>,  micro_kernel<8>, micro_kernel<9>,
@@ -245,6 +250,8 @@ void gemm(const GemmParams& p, int m0, int m1, int n0, int n1, float* scratch) {
         const float* bp = p.packed_b + static_cast<std::ptrdiff_t>(jr / kNr) * k * kNr +
                           static_cast<std::ptrdiff_t>(pc) * kNr;
         const int cols = std::min(kNr, jc_end - jr);
+        // the next panel of this chunk (or this one again at the chunk's end)
+        const float* b_next = jr + kNr < jc_end ? bp + static_cast<std::ptrdiff_t>(k) * kNr : bp;
         e.col = jr;
         e.mask0 = lane_mask(cols);
         e.mask1 = lane_mask(cols - 16);
@@ -254,7 +261,7 @@ void gemm(const GemmParams& p, int m0, int m1, int n0, int n1, float* scratch) {
           const int r = std::min(kMr, rows - b * kMr);
           e.row = m0 + b * kMr;
           const float* ap = packed_a + static_cast<std::ptrdiff_t>(b) * kMr * kc;
-          kMicroKernels[r](ap, bp, kc, part_panel + b * kMr * kNr, first, last, e);
+          kMicroKernels[r](ap, bp, b_next, kc, part_panel + b * kMr * kNr, first, last, e);
         }
       }
     }
