@@ -84,21 +84,18 @@ bool mul_u64(std::uint64_t a, std::uint64_t b, std::uint64_t* out) noexcept {
 }
 
 // Exact IEEE binary16 -> binary32, including subnormals, infinities and NaN payloads.
-float f16_to_f32(std::uint16_t h) noexcept {
-  const std::uint32_t sign = static_cast<std::uint32_t>(h & 0x8000u) << 16;
-  const std::uint32_t exp = (h >> 10) & 0x1fu;
-  const std::uint32_t mant = h & 0x3ffu;
-  std::uint32_t bits;
-  if (exp == 0) {
-    // Zero or subnormal: mant * 2^-24, exact in binary32 (a normal number there).
-    const float mag = static_cast<float>(mant) * 0x1p-24f;
-    bits = std::bit_cast<std::uint32_t>(mag) | sign;
-  } else if (exp == 0x1f) {
-    bits = sign | 0x7f800000u | (mant << 13);
-  } else {
-    bits = sign | ((exp + (127 - 15)) << 23) | (mant << 13);
-  }
-  return std::bit_cast<float>(bits);
+// Branch-free (selects) so that the conversion loop vectorizes. A subnormal or zero
+// mant * 2^-24 is computed as (2^-14 + mant * 2^-24) - 2^-14, exact by Sterbenz, and the
+// result is a normal binary32 number, so FTZ/DAZ modes do not change it.
+inline float f16_to_f32(std::uint16_t h) noexcept {
+  const std::uint32_t em = static_cast<std::uint32_t>(h & 0x7fffu) << 13;  // exponent, mantissa
+  const std::uint32_t exp = em & 0x0f800000u;
+  const std::uint32_t normal = em + ((127u - 15u) << 23);
+  const std::uint32_t inf_nan = em + ((255u - 31u) << 23);
+  const float sub = std::bit_cast<float>(em + (113u << 23)) - 0x1p-14f;
+  std::uint32_t bits = exp == 0x0f800000u ? inf_nan : normal;
+  bits = exp == 0 ? std::bit_cast<std::uint32_t>(sub) : bits;
+  return std::bit_cast<float>(bits | (static_cast<std::uint32_t>(h & 0x8000u) << 16));
 }
 
 // A SAX handler that only records the first syntax error, for a readable message after the
