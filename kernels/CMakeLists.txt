@@ -15,6 +15,7 @@ add_library(anomnovic_kernels STATIC
 add_library(anomnovic::kernels ALIAS anomnovic_kernels)
 target_include_directories(anomnovic_kernels PUBLIC
   $<BUILD_INTERFACE:${CMAKE_CURRENT_SOURCE_DIR}/include> $<INSTALL_INTERFACE:include>)
+target_include_directories(anomnovic_kernels PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/src)
 target_compile_options(anomnovic_kernels PRIVATE ${ANOMNOVIC_WARNINGS})
 set_target_properties(anomnovic_kernels PROPERTIES POSITION_INDEPENDENT_CODE ON)
 

@@ -43,9 +43,9 @@ Result AlignedBuffer::allocate(std::size_t bytes) {
 
 Result Arena::reserve(const ArenaPlan& plan, std::size_t limit_bytes) {
   if (limit_bytes != 0 && plan.total_bytes() > limit_bytes) {
-    return make_error(Status::kArenaTooSmall,
-                      "arena needs " + std::to_string(plan.total_bytes()) +
-                          " bytes, limit is " + std::to_string(limit_bytes));
+    return make_error(Status::kArenaTooSmall, "arena needs " + std::to_string(plan.total_bytes()) +
+                                                  " bytes, limit is " +
+                                                  std::to_string(limit_bytes));
   }
   return block_.allocate(plan.total_bytes());
 }

@@ -99,7 +99,8 @@ int set_row_tiles(const void*, int batch) noexcept { return batch; }
 
 void set_row_tile(void* vctx, int tile, int, int) noexcept {
   const auto& c = *static_cast<const SetRowNode*>(vctx);
-  std::memcpy(c.dst + tile * c.item_stride, c.src, sizeof(float) * static_cast<std::size_t>(c.cols));
+  std::memcpy(c.dst + tile * c.item_stride, c.src,
+              sizeof(float) * static_cast<std::size_t>(c.cols));
 }
 
 // ---- PatchifyNode --------------------------------------------------------------------------

@@ -114,7 +114,8 @@ std::vector<double> Reader::get_numbers(const std::string& field, std::size_t co
   return out;
 }
 
-void Reader::reject_unknown(const std::string& object_field, const std::vector<std::string>& known) {
+void Reader::reject_unknown(const std::string& object_field,
+                            const std::vector<std::string>& known) {
   const nlohmann::json* obj = object_field.empty() ? &root_ : lookup(object_field);
   if (obj == nullptr || !obj->is_object()) return;
   for (auto it = obj->begin(); it != obj->end(); ++it) {

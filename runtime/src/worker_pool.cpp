@@ -28,13 +28,13 @@ namespace {
 static_assert(sizeof(std::atomic<std::uint32_t>) == sizeof(std::uint32_t));
 
 void futex_wait(std::atomic<std::uint32_t>* word, std::uint32_t expected) noexcept {
-  syscall(SYS_futex, reinterpret_cast<std::uint32_t*>(word), FUTEX_WAIT_PRIVATE, expected,
-          nullptr, nullptr, 0);
+  syscall(SYS_futex, reinterpret_cast<std::uint32_t*>(word), FUTEX_WAIT_PRIVATE, expected, nullptr,
+          nullptr, 0);
 }
 
 void futex_wake_all(std::atomic<std::uint32_t>* word) noexcept {
-  syscall(SYS_futex, reinterpret_cast<std::uint32_t*>(word), FUTEX_WAKE_PRIVATE, INT32_MAX,
-          nullptr, nullptr, 0);
+  syscall(SYS_futex, reinterpret_cast<std::uint32_t*>(word), FUTEX_WAKE_PRIVATE, INT32_MAX, nullptr,
+          nullptr, 0);
 }
 
 }  // namespace
@@ -101,15 +101,14 @@ WorkerPool::WorkerPool(const WorkerPoolConfig& config)
 
 Expected<std::unique_ptr<WorkerPool>> WorkerPool::create(const WorkerPoolConfig& config) {
   if (config.threads < 1 || config.threads > 256) {
-    return make_error(Status::kInvalidArgument,
-                      "worker pool: threads must be in [1, 256], got " +
-                          std::to_string(config.threads));
+    return make_error(Status::kInvalidArgument, "worker pool: threads must be in [1, 256], got " +
+                                                    std::to_string(config.threads));
   }
   if (!config.cpus.empty() && static_cast<int>(config.cpus.size()) != config.threads) {
-    return make_error(Status::kInvalidArgument,
-                      "worker pool: cpu list has " + std::to_string(config.cpus.size()) +
-                          " entries, expected one per worker (" +
-                          std::to_string(config.threads) + ")");
+    return make_error(Status::kInvalidArgument, "worker pool: cpu list has " +
+                                                    std::to_string(config.cpus.size()) +
+                                                    " entries, expected one per worker (" +
+                                                    std::to_string(config.threads) + ")");
   }
   if (!config.cpus.empty()) {
     cpu_set_t allowed;
@@ -117,9 +116,8 @@ Expected<std::unique_ptr<WorkerPool>> WorkerPool::create(const WorkerPoolConfig&
     if (sched_getaffinity(0, sizeof(allowed), &allowed) == 0) {
       for (int cpu : config.cpus) {
         if (cpu < 0 || cpu >= CPU_SETSIZE || !CPU_ISSET(cpu, &allowed)) {
-          return make_error(Status::kInvalidArgument,
-                            "worker pool: cpu " + std::to_string(cpu) +
-                                " is not available to this process");
+          return make_error(Status::kInvalidArgument, "worker pool: cpu " + std::to_string(cpu) +
+                                                          " is not available to this process");
         }
       }
     }
@@ -168,7 +166,9 @@ void WorkerPool::work(int worker) noexcept {
 }
 
 void WorkerPool::worker_main(int worker) noexcept {
-  std::uint32_t seen = generation_.load();
+  // The generation every worker starts from is the pool's initial one (0), not whatever it
+  // is when this thread first gets to run: a job may already have been posted by then.
+  std::uint32_t seen = 0;
   for (;;) {
     std::uint32_t now = generation_.load();
     for (int i = 0; now == seen && i < config_.spin_iterations; ++i) {

@@ -29,6 +29,18 @@ std::uint64_t heap_frees() noexcept { return g_frees.load(); }
 void set_heap_counting(bool on) noexcept { g_on.store(on); }
 }  // namespace anomnovic::testing
 
+#if defined(__SANITIZE_ADDRESS__)
+// Under AddressSanitizer the allocator belongs to ASan: count through its hooks instead of
+// interposing malloc (which ASan already does).
+#include <sanitizer/allocator_interface.h>
+namespace {
+void on_malloc(const volatile void*, std::size_t) { count_alloc(); }
+void on_free(const volatile void* p) {
+  if (p != nullptr && g_on.load(std::memory_order_relaxed)) g_frees.fetch_add(1);
+}
+[[maybe_unused]] const int g_hooks = __sanitizer_install_malloc_and_free_hooks(on_malloc, on_free);
+}  // namespace
+#else
 extern "C" {
 void* malloc(std::size_t n) {
   count_alloc();
@@ -62,3 +74,4 @@ int posix_memalign(void** out, std::size_t a, std::size_t n) {
   return 0;
 }
 }
+#endif

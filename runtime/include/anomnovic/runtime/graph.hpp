@@ -102,7 +102,7 @@ class Graph {
 struct GemmNode {
   static const NodeOps kOps;
   const kernels::KernelTable* table = nullptr;
-  kernels::GemmParams p;           // m = rows per item (at batch 1 if rows_scale_with_batch)
+  kernels::GemmParams p;              // m = rows per item (at batch 1 if rows_scale_with_batch)
   bool rows_scale_with_batch = true;  // true: one item, m * batch rows; false: batch items
   std::ptrdiff_t a_item_stride = 0;   // elements between items (per-item mode)
   std::ptrdiff_t c_item_stride = 0;

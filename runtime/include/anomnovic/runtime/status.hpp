@@ -39,7 +39,7 @@ struct Error {
 template <class T>
 class [[nodiscard]] Expected {
  public:
-  Expected(T value) : v_(std::move(value)) {}  // NOLINT: implicit by design
+  Expected(T value) : v_(std::move(value)) {}      // NOLINT: implicit by design
   Expected(Error error) : v_(std::move(error)) {}  // NOLINT
   explicit operator bool() const noexcept { return v_.index() == 0; }
   bool has_value() const noexcept { return v_.index() == 0; }
@@ -70,6 +70,8 @@ class [[nodiscard]] Result {
   Error error_;
 };
 
-inline Error make_error(Status code, std::string message) { return Error{code, std::move(message)}; }
+inline Error make_error(Status code, std::string message) {
+  return Error{code, std::move(message)};
+}
 
 }  // namespace anomnovic::runtime

@@ -29,9 +29,9 @@ const char* to_string(Placement p) noexcept;
 bool parse_placement(const std::string& text, Placement* out) noexcept;
 
 struct WorkerPoolConfig {
-  int threads = 1;        // workers including the caller, >= 1
-  std::vector<int> cpus;  // empty: no pinning; else one CPU per worker (cpus[0]: the caller)
-  bool pin_caller = false;  // with cpus: also pin the calling thread to cpus[0] at create()
+  int threads = 1;              // workers including the caller, >= 1
+  std::vector<int> cpus;        // empty: no pinning; else one CPU per worker (cpus[0]: the caller)
+  bool pin_caller = false;      // with cpus: also pin the calling thread to cpus[0] at create()
   int spin_iterations = 20000;  // pause-loop iterations before sleeping on the futex
 };
 

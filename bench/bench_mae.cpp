@@ -1,0 +1,373 @@
+// bench_mae.cpp: MAE forward latency, ours next to libtorch, same weights, same threads.
+//
+// Method: build both once; warm up; then alternate blocks of `block` runs (ours, then
+// libtorch) until each has `runs` samples, so both see the same foreign load over the same
+// minutes. Report min/p50/p90/p99/max, GFLOP/s, the fraction of the FMA peak measured at the
+// start of the same run, the ratio libtorch/ours at p50, and a per-node-kind breakdown.
+#include "bench_mae.hpp"
+
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "anomnovic/runtime/mae.hpp"
+#include "machine.hpp"
+#include "peak.hpp"
+#include "random_mae.hpp"
+#include "stats.hpp"
+
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+#include <torch/torch.h>
+
+#include "anomnovic/runtime/safetensors.hpp"
+#include "torch_mae.hpp"
+#endif
+
+namespace anomnovic::bench {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+
+struct Args {
+  std::string model;
+  std::string isa;
+  int threads = 1;
+  std::string cpus;
+  std::string placement = "dynamic";
+  int runs = 50;
+  int warmup = 3;
+  int block = 5;
+  int batch = 1;
+  std::string baseline = "libtorch";
+  std::string json;
+  bool no_reexec = false;
+};
+
+double ms_since(Clock::time_point t0) {
+  return std::chrono::duration<double, std::milli>(Clock::now() - t0).count();
+}
+
+nlohmann::json summary_json(const Summary& s) {
+  return {{"min_ms", s.min}, {"p50_ms", s.p50},   {"p90_ms", s.p90}, {"p99_ms", s.p99},
+          {"max_ms", s.max}, {"mean_ms", s.mean}, {"n", s.n}};
+}
+
+// Node names look like "blocks.3.attn.qkv": group by the last part's kind.
+std::string node_kind(const std::string& name) {
+  if (name.find("attn.qkv") != std::string::npos) return "gemm qkv";
+  if (name.find("attn.proj") != std::string::npos) return "gemm proj";
+  if (name.find("mlp.fc1") != std::string::npos) return "gemm fc1+gelu";
+  if (name.find("mlp.fc2") != std::string::npos) return "gemm fc2";
+  if (name.size() >= 5 && name.compare(name.size() - 5, 5, ".attn") == 0) return "attention";
+  if (name.find("norm") != std::string::npos) return "layer norm";
+  return name;  // patchify, patch_embed, decoder_embed, decoder_pred, ...
+}
+
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+testing::MaeConfig to_torch_config(const runtime::MaeConfig& c) {
+  testing::MaeConfig t;
+  t.image_size = c.image_size;
+  t.patch_size = c.patch_size;
+  t.in_channels = c.in_channels;
+  t.out_channels = c.out_channels;
+  t.enc_width = c.enc_width;
+  t.enc_depth = c.enc_depth;
+  t.enc_heads = c.enc_heads;
+  t.dec_width = c.dec_width;
+  t.dec_depth = c.dec_depth;
+  t.dec_heads = c.dec_heads;
+  t.mlp_ratio = c.mlp_ratio;
+  t.layer_norm_eps = c.layer_norm_eps;
+  t.input_mean = c.input_mean;
+  t.input_std = c.input_std;
+  return t;
+}
+
+// Copies every tensor of dir/model.safetensors into the module's parameter of that name.
+runtime::Result load_into_torch(testing::TorchMae& m, const std::string& dir) {
+  auto st = runtime::SafeTensors::open(dir + "/model.safetensors");
+  if (!st) return st.error();
+  torch::NoGradGuard no_grad;
+  for (auto& item : m.named_parameters(true)) {
+    const runtime::TensorInfo* t = st->find(item.key());
+    if (t == nullptr) {
+      return runtime::make_error(runtime::Status::kNotFound,
+                                 dir + "/model.safetensors: no tensor '" + item.key() + "'");
+    }
+    torch::Tensor dst = item.value();
+    if (t->numel() != dst.numel()) {
+      return runtime::make_error(runtime::Status::kShapeMismatch,
+                                 "tensor '" + item.key() + "': element count differs");
+    }
+    if (auto r = st->read_f32(*t, dst.data_ptr<float>()); !r) return r;
+  }
+  return {};
+}
+#endif
+
+int run(const Args& a) {
+  // Runtime set-up (pool, ISA, placement).
+  kernels::Isa isa = kernels::Isa::kScalar;
+  const char* isa_error = nullptr;
+  if (!kernels::resolve_isa(a.isa, &isa, &isa_error)) {
+    std::fprintf(stderr, "anomnovic bench mae: --isa: %s\n", isa_error);
+    return 2;
+  }
+  runtime::Placement placement = runtime::Placement::kDynamic;
+  runtime::parse_placement(a.placement, &placement);
+  runtime::WorkerPoolConfig pc;
+  pc.threads = a.threads;
+  if (!a.cpus.empty()) {
+    if (!runtime::parse_cpu_list(a.cpus, &pc.cpus)) {
+      std::fprintf(stderr, "anomnovic bench mae: --cpus: cannot parse '%s'\n", a.cpus.c_str());
+      return 2;
+    }
+    pc.pin_caller = true;
+  }
+  auto pool = runtime::WorkerPool::create(pc);
+  if (!pool) {
+    std::fprintf(stderr, "anomnovic bench mae: %s\n", pool.error().message.c_str());
+    return 2;
+  }
+
+  // Weights: the given model directory, or the paper configuration with seeded random
+  // weights written to a temporary directory.
+  std::string dir = a.model;
+  std::string temp;
+  runtime::MaeConfig cfg;
+  if (dir.empty()) {
+    temp = (std::filesystem::temp_directory_path() /
+            ("anomnovic_bench_mae_" + std::to_string(getpid())))
+               .string();
+    dir = temp;
+    if (auto r = testing::write_random_mae(cfg, dir, 20261213); !r) {
+      std::fprintf(stderr, "anomnovic bench mae: %s\n", r.error().message.c_str());
+      return 1;
+    }
+  } else {
+    auto c = runtime::parse_mae_config(dir + "/config.json");
+    if (!c) {
+      std::fprintf(stderr, "anomnovic bench mae: %s\n", c.error().message.c_str());
+      return 1;
+    }
+    cfg = *c;
+  }
+  runtime::MaeOptions mo;
+  mo.isa = isa;
+  mo.placement = placement;
+  mo.max_batch = a.batch;
+  auto model_r = runtime::MaeModel::load(dir, **pool, mo);
+  if (!model_r) {
+    std::fprintf(stderr, "anomnovic bench mae: %s\n", model_r.error().message.c_str());
+    return 1;
+  }
+  runtime::MaeModel& model = **model_r;
+  const double flops = cfg.flops() * a.batch;
+
+  std::mt19937 rng(1);
+  std::normal_distribution<float> normal(0.0f, 1.0f);
+  const std::size_t in_n = model.input_floats_per_item() * static_cast<std::size_t>(a.batch);
+  std::vector<float> input(in_n);
+  for (float& v : input) v = normal(rng);
+  std::memcpy(model.input(), input.data(), in_n * sizeof(float));
+
+  std::printf(
+      "anomnovic bench mae: %d enc x %d/%d, %d dec x %d/%d, %d px, patch %d, %d ch; "
+      "batch %d, %.2f GFLOP per forward\n",
+      cfg.enc_depth, cfg.enc_width, cfg.enc_heads, cfg.dec_depth, cfg.dec_width, cfg.dec_heads,
+      cfg.image_size, cfg.patch_size, cfg.out_channels, a.batch, flops / 1e9);
+  std::printf("cpu: %s; isa %s; %d threads (%s placement%s)\n", cpu_model().c_str(),
+              kernels::to_string(isa), a.threads, a.placement.c_str(),
+              a.cpus.empty() ? ", unpinned" : (", cpus " + a.cpus).c_str());
+  const double peak = measure_fma_peak_gflops(a.threads, 0.3);
+  std::printf("measured FP32 FMA peak, %d threads: %.1f GFLOP/s\n", a.threads, peak);
+
+  bool with_torch = false;
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+  with_torch = a.baseline == "libtorch";
+  torch::set_num_threads(a.threads);
+  torch::NoGradGuard no_grad;
+  std::shared_ptr<testing::TorchMae> tm;
+  torch::Tensor tx;
+  if (with_torch) {
+    tm = std::make_shared<testing::TorchMae>(to_torch_config(cfg), 1);
+    tm->eval();
+    if (auto r = load_into_torch(*tm, dir); !r) {
+      std::fprintf(stderr, "anomnovic bench mae: libtorch baseline: %s\n",
+                   r.error().message.c_str());
+      return 1;
+    }
+    tx = torch::from_blob(input.data(), {a.batch, cfg.in_channels, cfg.image_size, cfg.image_size})
+             .clone();
+  }
+#else
+  if (a.baseline == "libtorch") {
+    std::printf("libtorch baseline: not built (libtorch-dev missing at configure time)\n");
+  }
+#endif
+
+  for (int i = 0; i < a.warmup; ++i) model.run(a.batch);
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+  torch::Tensor ty;
+  if (with_torch) {
+    for (int i = 0; i < a.warmup; ++i) ty = tm->forward(tx);
+  }
+#endif
+
+  std::vector<double> ours, theirs;
+  std::map<std::string, std::vector<double>> node_ms;  // kind -> per-run sum
+  model.graph().set_timing(true);
+  while (static_cast<int>(ours.size()) < a.runs) {
+    for (int i = 0; i < a.block && static_cast<int>(ours.size()) < a.runs; ++i) {
+      const auto t0 = Clock::now();
+      model.run(a.batch);
+      ours.push_back(ms_since(t0));
+      std::map<std::string, double> per_kind;
+      for (const runtime::NodeTime& nt : model.graph().last_node_times()) {
+        per_kind[node_kind(nt.name)] += nt.ns / 1e6;
+      }
+      for (auto& [k, v] : per_kind) node_ms[k].push_back(v);
+    }
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+    for (int i = 0; with_torch && i < a.block && static_cast<int>(theirs.size()) < a.runs; ++i) {
+      const auto t0 = Clock::now();
+      ty = tm->forward(tx);
+      theirs.push_back(ms_since(t0));
+    }
+#endif
+  }
+
+  const Summary so = summarize(ours);
+  std::printf("\n%-34s %8s %8s %8s %8s %8s %9s %7s\n", "engine", "min ms", "p50 ms", "p90 ms",
+              "p99 ms", "max ms", "GFLOP/s", "peak%");
+  auto row = [&](const char* name, const Summary& s) {
+    const double gf = flops / (s.p50 * 1e6);
+    std::printf("%-34s %8.2f %8.2f %8.2f %8.2f %8.2f %9.1f %6.1f%%\n", name, s.min, s.p50, s.p90,
+                s.p99, s.max, gf, 100.0 * gf / peak);
+  };
+  const std::string ours_name = std::string("anomnovic (") + kernels::to_string(isa) + ")";
+  row(ours_name.c_str(), so);
+  nlohmann::json j;
+  j["bench"] = "mae";
+  j["machine"] = machine_facts(kernels::to_string(isa));
+  j["config"] = {{"threads", a.threads},
+                 {"cpus", a.cpus},
+                 {"placement", a.placement},
+                 {"batch", a.batch},
+                 {"runs", a.runs},
+                 {"gflop_per_forward", flops / 1e9},
+                 {"model", a.model.empty() ? "paper configuration, random weights" : a.model}};
+  j["fma_peak_gflops"] = peak;
+  j["anomnovic"] = summary_json(so);
+  j["anomnovic"]["gflops_at_p50"] = flops / (so.p50 * 1e6);
+  if (!theirs.empty()) {
+    const Summary st = summarize(theirs);
+    row("libtorch 1.13 (torch::nn, fp32)", st);
+    std::printf("ratio libtorch / anomnovic at p50: %.2fx (min: %.2fx)\n", st.p50 / so.p50,
+                st.min / so.min);
+    j["libtorch"] = summary_json(st);
+    j["ratio_libtorch_over_anomnovic_p50"] = st.p50 / so.p50;
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+    // Same weights, same input: how far apart are the outputs?
+    const torch::Tensor want = ty.contiguous();
+    double err = 0, norm = 0;
+    const float* w = want.data_ptr<float>();
+    for (std::int64_t i = 0; i < want.numel(); ++i) {
+      const double d = double(model.output()[i]) - w[i];
+      err += d * d;
+      norm += double(w[i]) * w[i];
+    }
+    std::printf("output agreement with libtorch: relative L2 error %.2e\n", std::sqrt(err / norm));
+    j["relative_l2_vs_libtorch"] = std::sqrt(err / norm);
+#endif
+  }
+  std::printf("\nper stage (p50 over runs, ms):\n");
+  for (auto& [kind, v] : node_ms) {
+    const Summary s = summarize(v);
+    std::printf("  %-16s %8.3f  (%4.1f%%)\n", kind.c_str(), s.p50, 100.0 * s.p50 / so.p50);
+    j["stages_p50_ms"][kind] = s.p50;
+  }
+  if (!a.json.empty()) {
+    std::ofstream out(a.json);
+    out << j.dump(2) << "\n";
+    if (!out) {
+      std::fprintf(stderr, "anomnovic bench mae: cannot write %s\n", a.json.c_str());
+      return 1;
+    }
+  }
+  if (!temp.empty()) std::filesystem::remove_all(temp);
+  return 0;
+}
+
+}  // namespace
+
+int bench_mae_main(int argc, char** argv) {
+  Args a;
+  CLI::App app{"MAE forward latency: anomnovic vs libtorch on the same weights"};
+  app.add_option("--model", a.model,
+                 "Model directory (default: paper configuration, random weights)");
+  app.add_option("--isa", a.isa, "scalar, avx2, avx512 (default: best or $ANOMNOVIC_ISA)");
+  app.add_option("--threads", a.threads, "Threads for both engines")->check(CLI::Range(1, 256));
+  app.add_option("--cpus", a.cpus, "Pin our workers to these CPUs (e.g. 0,1)");
+  app.add_option("--placement", a.placement, "static or dynamic")
+      ->check(CLI::IsMember({"static", "dynamic"}));
+  app.add_option("--runs", a.runs, "Timed runs per engine (>= 50 for p99)")
+      ->check(CLI::Range(1, 100000));
+  app.add_option("--warmup", a.warmup, "Untimed runs first")->check(CLI::Range(0, 1000));
+  app.add_option("--block", a.block, "Runs per engine before switching")
+      ->check(CLI::Range(1, 1000));
+  app.add_option("--batch", a.batch, "Images per forward")->check(CLI::Range(1, 64));
+  app.add_option("--baseline", a.baseline, "libtorch or none")
+      ->check(CLI::IsMember({"libtorch", "none"}));
+  app.add_option("--json", a.json, "Write the results as JSON");
+  app.add_flag("--no-reexec", a.no_reexec,
+               "Do not restart with OMP_WAIT_POLICY=PASSIVE and OPENBLAS_NUM_THREADS=--threads");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  }
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+  // libtorch's best configuration (perf.md §2.1): passive OpenMP waits and an OpenBLAS pool
+  // of the same size. Both are read when the libraries load, before main, so restart once.
+  if (a.baseline == "libtorch" && !a.no_reexec) {
+    const std::string want_threads = std::to_string(a.threads);
+    const char* wait = std::getenv("OMP_WAIT_POLICY");
+    const char* ob = std::getenv("OPENBLAS_NUM_THREADS");
+    if (wait == nullptr || ob == nullptr || want_threads != ob) {
+      setenv("OMP_WAIT_POLICY", wait ? wait : "PASSIVE", 1);
+      setenv("OPENBLAS_NUM_THREADS", want_threads.c_str(), 1);
+      std::vector<char*> args;
+      std::string self = "/proc/self/exe";
+      std::string name = "mae";
+      args.push_back(const_cast<char*>(self.c_str()));
+      args.push_back(const_cast<char*>(name.c_str()));
+      for (int i = 1; i < argc; ++i) args.push_back(argv[i]);
+      args.push_back(nullptr);
+      execv(self.c_str(), args.data());
+      std::fprintf(stderr, "anomnovic bench mae: re-exec failed, continuing as is\n");
+    }
+  }
+  if (std::getenv("OPENBLAS_CORETYPE") != nullptr) {
+    std::printf(
+        "note: OPENBLAS_CORETYPE=%s forces OpenBLAS (libtorch's BLAS) to those kernels; "
+        "unset OPENBLAS_CORETYPE and OPENBLAS_L2_SIZE for its AVX-512 path\n",
+        std::getenv("OPENBLAS_CORETYPE"));
+  }
+#endif
+  return run(a);
+}
+
+}  // namespace anomnovic::bench

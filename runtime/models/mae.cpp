@@ -1,0 +1,546 @@
+// mae.cpp: the MAE graph. Node order per forward (batch B, T = grid^2 + 1 tokens):
+//   patchify -> patch-embed GEMM (+bias, +pos_embed[1:]) into x rows 1..T-1 -> cls row
+//   encoder blocks: LN1 -> qkv GEMM -> attention -> proj GEMM (+x) -> LN2 -> fc1 GEMM (GELU)
+//                   -> fc2 GEMM (+x)
+//   norm -> decoder_embed GEMM (+decoder_pos_embed) -> decoder blocks (same) -> decoder_norm
+//   -> decoder_pred GEMM on rows 1..T-1 -> unpatchify
+#include "anomnovic/runtime/mae.hpp"
+
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <fstream>
+
+#include "../src/json_config.hpp"
+
+namespace anomnovic::runtime {
+namespace {
+
+using kernels::Activation;
+using kernels::KernelTable;
+
+std::size_t round_up16(std::size_t n) { return (n + 15) / 16 * 16; }
+
+struct ParamEntry {
+  enum Kind { kCopy, kPackNt, kPatchWeight } kind;
+  std::string name;
+  std::vector<std::int64_t> shape;
+  int n = 0;  // GEMM: output features
+  int k = 0;  // GEMM: input features
+  std::size_t offset = 0;
+};
+
+class ParamLayout {
+ public:
+  explicit ParamLayout(const KernelTable& t) : table_(t) {}
+  std::size_t copy(const std::string& name, std::vector<std::int64_t> shape) {
+    std::size_t count = 1;
+    for (auto d : shape) count *= static_cast<std::size_t>(d);
+    ParamEntry e{ParamEntry::kCopy, name, std::move(shape), 0, 0, plan_.add<float>(count)};
+    entries_.push_back(e);
+    return e.offset;
+  }
+  std::size_t linear(const std::string& name, int n, int k) {
+    ParamEntry e{
+        ParamEntry::kPackNt, name, {n, k}, n, k, plan_.add<float>(table_.gemm_packed_floats(n, k))};
+    entries_.push_back(e);
+    return e.offset;
+  }
+  std::size_t conv_patch(const std::string& name, int n, int c, int p) {
+    ParamEntry e{ParamEntry::kPatchWeight,
+                 name,
+                 {n, c, p, p},
+                 n,
+                 c * p * p,
+                 plan_.add<float>(table_.gemm_packed_floats(n, c * p * p))};
+    entries_.push_back(e);
+    return e.offset;
+  }
+  std::size_t extra(std::size_t floats) { return plan_.add<float>(floats); }
+  const std::vector<ParamEntry>& entries() const { return entries_; }
+  std::size_t total_bytes() const { return plan_.total_bytes(); }
+
+ private:
+  const KernelTable& table_;
+  ArenaPlan plan_;
+  std::vector<ParamEntry> entries_;
+};
+
+struct BlockOffsets {
+  std::size_t norm1_w, norm1_b, qkv_w, qkv_b, proj_w, proj_b, norm2_w, norm2_b, fc1_w, fc1_b, fc2_w,
+      fc2_b;
+};
+
+BlockOffsets plan_block(ParamLayout& L, const std::string& prefix, int d, int mlp) {
+  BlockOffsets b{};
+  b.norm1_w = L.copy(prefix + "norm1.weight", {d});
+  b.norm1_b = L.copy(prefix + "norm1.bias", {d});
+  b.qkv_w = L.linear(prefix + "attn.qkv.weight", 3 * d, d);
+  b.qkv_b = L.copy(prefix + "attn.qkv.bias", {3 * d});
+  b.proj_w = L.linear(prefix + "attn.proj.weight", d, d);
+  b.proj_b = L.copy(prefix + "attn.proj.bias", {d});
+  b.norm2_w = L.copy(prefix + "norm2.weight", {d});
+  b.norm2_b = L.copy(prefix + "norm2.bias", {d});
+  b.fc1_w = L.linear(prefix + "mlp.fc1.weight", mlp, d);
+  b.fc1_b = L.copy(prefix + "mlp.fc1.bias", {mlp});
+  b.fc2_w = L.linear(prefix + "mlp.fc2.weight", d, mlp);
+  b.fc2_b = L.copy(prefix + "mlp.fc2.bias", {d});
+  return b;
+}
+
+void add_block_specs(std::vector<TensorSpec>& s, const std::string& prefix, int d, int mlp) {
+  s.push_back({prefix + "norm1.weight", {d}});
+  s.push_back({prefix + "norm1.bias", {d}});
+  s.push_back({prefix + "attn.qkv.weight", {3 * d, d}});
+  s.push_back({prefix + "attn.qkv.bias", {3 * d}});
+  s.push_back({prefix + "attn.proj.weight", {d, d}});
+  s.push_back({prefix + "attn.proj.bias", {d}});
+  s.push_back({prefix + "norm2.weight", {d}});
+  s.push_back({prefix + "norm2.bias", {d}});
+  s.push_back({prefix + "mlp.fc1.weight", {mlp, d}});
+  s.push_back({prefix + "mlp.fc1.bias", {mlp}});
+  s.push_back({prefix + "mlp.fc2.weight", {d, mlp}});
+  s.push_back({prefix + "mlp.fc2.bias", {d}});
+}
+
+// Buffers shared by the encoder and decoder blocks (sized for the wider of the two).
+struct Work {
+  float* x;     // residual stream [B*T, d]
+  float* h;     // normed [B*T, d]
+  float* qkv;   // [B*T, 3d]
+  float* attn;  // [B*T, d]
+  float* mlp;   // [B*T, mlp]
+};
+
+struct Builder {
+  const KernelTable& t;
+  Graph& g;
+  float* scratch;
+  std::size_t scratch_stride;
+  float eps;
+  int tokens;
+
+  void gemm(const std::string& name, const float* a, int lda, const float* w, const float* bias,
+            float* c, int ldc, int n, int k, Activation act, const float* residual) {
+    auto node = std::make_unique<GemmNode>();
+    node->table = &t;
+    node->p.m = tokens;
+    node->p.n = n;
+    node->p.k = k;
+    node->p.a = a;
+    node->p.lda = lda;
+    node->p.packed_b = w;
+    node->p.bias = bias;
+    node->p.residual = residual;
+    node->p.ldr = residual != nullptr ? ldc : 0;
+    node->p.c = c;
+    node->p.ldc = ldc;
+    node->p.act = act;
+    node->rows_scale_with_batch = true;
+    node->tile_m = t.gemm_tile_m;
+    node->tile_n = t.gemm_tile_n;
+    node->scratch = scratch;
+    node->scratch_stride = scratch_stride;
+    g.add_node(name, std::move(node));
+  }
+
+  void layer_norm(const std::string& name, const float* x, float* y, int d, const float* w,
+                  const float* b) {
+    auto node = std::make_unique<LayerNormNode>();
+    node->table = &t;
+    node->x = x;
+    node->ldx = d;
+    node->y = y;
+    node->ldy = d;
+    node->rows_per_item = tokens;
+    node->cols = d;
+    node->gamma = w;
+    node->beta = b;
+    node->eps = eps;
+    node->tile_rows = 16;
+    g.add_node(name, std::move(node));
+  }
+
+  void block(const std::string& name, const BlockOffsets& o, float* params, const Work& wk, int d,
+             int heads, int mlp, int q_block) {
+    auto P = [&](std::size_t off) { return params + off / sizeof(float); };
+    layer_norm(name + ".norm1", wk.x, wk.h, d, P(o.norm1_w), P(o.norm1_b));
+    gemm(name + ".attn.qkv", wk.h, d, P(o.qkv_w), P(o.qkv_b), wk.qkv, 3 * d, 3 * d, d,
+         Activation::kNone, nullptr);
+    auto at = std::make_unique<AttentionNode>();
+    at->table = &t;
+    at->qkv = wk.qkv;
+    at->out = wk.attn;
+    at->n = tokens;
+    at->heads = heads;
+    at->head_dim = d / heads;
+    at->q_block = q_block;
+    at->scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(d / heads)));
+    at->scratch = scratch;
+    at->scratch_stride = scratch_stride;
+    g.add_node(name + ".attn", std::move(at));
+    gemm(name + ".attn.proj", wk.attn, d, P(o.proj_w), P(o.proj_b), wk.x, d, d, d,
+         Activation::kNone, wk.x);
+    layer_norm(name + ".norm2", wk.x, wk.h, d, P(o.norm2_w), P(o.norm2_b));
+    gemm(name + ".mlp.fc1", wk.h, d, P(o.fc1_w), P(o.fc1_b), wk.mlp, mlp, mlp, d, Activation::kGelu,
+         nullptr);
+    gemm(name + ".mlp.fc2", wk.mlp, mlp, P(o.fc2_w), P(o.fc2_b), wk.x, d, d, mlp, Activation::kNone,
+         wk.x);
+  }
+};
+
+}  // namespace
+
+double MaeConfig::flops() const noexcept {
+  const double T = tokens();
+  auto layer = [T](double d, double f) { return 4 * T * d * d + 2 * T * T * d + 2 * T * d * f; };
+  const double patch =
+      static_cast<double>(grid() * grid()) * in_channels * patch_size * patch_size * enc_width;
+  const double pred =
+      static_cast<double>(grid() * grid()) * dec_width * (patch_size * patch_size * out_channels);
+  const double macs = enc_depth * layer(enc_width, enc_mlp()) +
+                      dec_depth * layer(dec_width, dec_mlp()) + patch + T * enc_width * dec_width +
+                      pred;
+  return 2 * macs;
+}
+
+Expected<MaeConfig> parse_mae_config(const std::string& path) {
+  auto root = json_config::read_object(path);
+  if (!root) return root.error();
+  json_config::Reader r(*root, path);
+  MaeConfig c;
+  r.reject_unknown(
+      "", {"architecture", "image_size", "patch_size", "in_channels", "out_channels", "encoder",
+           "decoder", "mlp_ratio", "layer_norm_eps", "input_mean", "input_std"});
+  r.reject_unknown("encoder", {"width", "depth", "heads"});
+  r.reject_unknown("decoder", {"width", "depth", "heads"});
+  const std::string arch = r.get_string("architecture");
+  if (r.ok() && arch != "mae_vit")
+    r.fail("architecture", "expected \"mae_vit\", got \"" + arch + "\"");
+  c.image_size = r.get_int("image_size", 16, 4096);
+  c.patch_size = r.get_int("patch_size", 1, 256);
+  c.in_channels = r.get_int("in_channels", 1, 3);
+  c.out_channels = r.get_int("out_channels", 1, 64);
+  c.enc_width = r.get_int("encoder.width", 8, 8192);
+  c.enc_depth = r.get_int("encoder.depth", 1, 128);
+  c.enc_heads = r.get_int("encoder.heads", 1, 128);
+  c.dec_width = r.get_int("decoder.width", 8, 8192);
+  c.dec_depth = r.get_int("decoder.depth", 1, 128);
+  c.dec_heads = r.get_int("decoder.heads", 1, 128);
+  c.mlp_ratio = r.get_number("mlp_ratio", 0.25, 16.0);
+  c.layer_norm_eps = r.get_number("layer_norm_eps", 1e-12, 1e-1);
+  const std::vector<double> mean = r.get_numbers("input_mean", 3);
+  const std::vector<double> stdv = r.get_numbers("input_std", 3);
+  for (int i = 0; i < 3; ++i) {
+    c.input_mean[i] = static_cast<float>(mean[i]);
+    c.input_std[i] = static_cast<float>(stdv[i]);
+    if (r.ok() && !(stdv[i] > 0)) r.fail("input_std", "entries must be > 0");
+  }
+  if (r.ok() && c.image_size % c.patch_size != 0) {
+    r.fail("patch_size", "image_size " + std::to_string(c.image_size) +
+                             " is not a multiple of patch_size " + std::to_string(c.patch_size));
+  }
+  if (r.ok() && c.enc_width % c.enc_heads != 0) {
+    r.fail("encoder.heads", "width " + std::to_string(c.enc_width) +
+                                " is not a multiple of heads " + std::to_string(c.enc_heads));
+  }
+  if (r.ok() && c.dec_width % c.dec_heads != 0) {
+    r.fail("decoder.heads", "width " + std::to_string(c.dec_width) +
+                                " is not a multiple of heads " + std::to_string(c.dec_heads));
+  }
+  const double enc_mlp = c.enc_width * c.mlp_ratio;
+  const double dec_mlp = c.dec_width * c.mlp_ratio;
+  if (r.ok() && (enc_mlp != std::floor(enc_mlp) || dec_mlp != std::floor(dec_mlp))) {
+    r.fail("mlp_ratio", "width * mlp_ratio must be an integer for both encoder and decoder");
+  }
+  if (!r.ok()) return r.error();
+  return c;
+}
+
+Result write_mae_config(const MaeConfig& c, const std::string& path) {
+  nlohmann::ordered_json j;
+  j["architecture"] = "mae_vit";
+  j["image_size"] = c.image_size;
+  j["patch_size"] = c.patch_size;
+  j["in_channels"] = c.in_channels;
+  j["out_channels"] = c.out_channels;
+  j["encoder"] = {{"width", c.enc_width}, {"depth", c.enc_depth}, {"heads", c.enc_heads}};
+  j["decoder"] = {{"width", c.dec_width}, {"depth", c.dec_depth}, {"heads", c.dec_heads}};
+  j["mlp_ratio"] = c.mlp_ratio;
+  j["layer_norm_eps"] = c.layer_norm_eps;
+  j["input_mean"] = {c.input_mean[0], c.input_mean[1], c.input_mean[2]};
+  j["input_std"] = {c.input_std[0], c.input_std[1], c.input_std[2]};
+  const std::string tmp = path + ".tmp";
+  {
+    std::ofstream out(tmp, std::ios::binary | std::ios::trunc);
+    if (!out) return make_error(Status::kIoError, path + ": cannot open for writing");
+    out << j.dump(2) << "\n";
+    if (!out) return make_error(Status::kIoError, path + ": write failed");
+  }
+  if (std::rename(tmp.c_str(), path.c_str()) != 0) {
+    std::remove(tmp.c_str());
+    return make_error(Status::kIoError, path + ": cannot rename the temporary file into place");
+  }
+  return {};
+}
+
+std::vector<TensorSpec> mae_tensor_specs(const MaeConfig& c) {
+  const int d = c.enc_width, dd = c.dec_width, T = c.tokens(), p = c.patch_size;
+  std::vector<TensorSpec> s;
+  s.push_back({"cls_token", {1, 1, d}});
+  s.push_back({"pos_embed", {1, T, d}});
+  s.push_back({"patch_embed.proj.weight", {d, c.in_channels, p, p}});
+  s.push_back({"patch_embed.proj.bias", {d}});
+  for (int i = 0; i < c.enc_depth; ++i) {
+    add_block_specs(s, "blocks." + std::to_string(i) + ".", d, c.enc_mlp());
+  }
+  s.push_back({"norm.weight", {d}});
+  s.push_back({"norm.bias", {d}});
+  s.push_back({"decoder_embed.weight", {dd, d}});
+  s.push_back({"decoder_embed.bias", {dd}});
+  s.push_back({"mask_token", {1, 1, dd}});
+  s.push_back({"decoder_pos_embed", {1, T, dd}});
+  for (int i = 0; i < c.dec_depth; ++i) {
+    add_block_specs(s, "decoder_blocks." + std::to_string(i) + ".", dd, c.dec_mlp());
+  }
+  s.push_back({"decoder_norm.weight", {dd}});
+  s.push_back({"decoder_norm.bias", {dd}});
+  s.push_back({"decoder_pred.weight", {p * p * c.out_channels, dd}});
+  s.push_back({"decoder_pred.bias", {p * p * c.out_channels}});
+  return s;
+}
+
+std::size_t MaeModel::input_floats_per_item() const noexcept {
+  return static_cast<std::size_t>(config_.in_channels) * config_.image_size * config_.image_size;
+}
+
+std::size_t MaeModel::output_floats_per_item() const noexcept {
+  return static_cast<std::size_t>(config_.out_channels) * config_.image_size * config_.image_size;
+}
+
+Expected<std::unique_ptr<MaeModel>> MaeModel::load(const std::string& dir, WorkerPool& pool,
+                                                   const MaeOptions& options) {
+  auto config = parse_mae_config(dir + "/config.json");
+  if (!config) return config.error();
+  auto weights = SafeTensors::open(dir + "/model.safetensors");
+  if (!weights) return weights.error();
+  return build(*config, *weights, pool, options);
+}
+
+Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const SafeTensors& st,
+                                                    WorkerPool& pool, const MaeOptions& options) {
+  if (!kernels::isa_supported(options.isa)) {
+    return make_error(Status::kUnsupported, std::string("MAE: ISA ") +
+                                                kernels::to_string(options.isa) +
+                                                " is not supported by this CPU");
+  }
+  if (options.max_batch < 1 || options.max_batch > 64) {
+    return make_error(Status::kInvalidArgument, "MAE: max_batch must be in [1, 64], got " +
+                                                    std::to_string(options.max_batch));
+  }
+  const std::vector<TensorSpec> specs = mae_tensor_specs(c);
+  if (auto r = check_tensors(st, specs); !r) return r.error();
+
+  const KernelTable& t = kernels::kernel_table(options.isa);
+  const int d = c.enc_width, dd = c.dec_width, T = c.tokens(), p = c.patch_size;
+  const int G = c.grid(), P = G * G, B = options.max_batch;
+  const int pred_n = p * p * c.out_channels;
+  const int patch_k = c.in_channels * p * p;
+
+  // ---- parameters: one buffer, packed GEMM weights in the kernel's layout ----------------
+  ParamLayout L(t);
+  const std::size_t o_cls = L.copy("cls_token", {1, 1, d});
+  const std::size_t o_pos = L.copy("pos_embed", {1, T, d});
+  const std::size_t o_pe_w = L.conv_patch("patch_embed.proj.weight", d, c.in_channels, p);
+  const std::size_t o_pe_b = L.copy("patch_embed.proj.bias", {d});
+  std::vector<BlockOffsets> enc, dec;
+  for (int i = 0; i < c.enc_depth; ++i) {
+    enc.push_back(plan_block(L, "blocks." + std::to_string(i) + ".", d, c.enc_mlp()));
+  }
+  const std::size_t o_norm_w = L.copy("norm.weight", {d});
+  const std::size_t o_norm_b = L.copy("norm.bias", {d});
+  const std::size_t o_de_w = L.linear("decoder_embed.weight", dd, d);
+  const std::size_t o_de_b = L.copy("decoder_embed.bias", {dd});
+  const std::size_t o_dpos = L.copy("decoder_pos_embed", {1, T, dd});
+  for (int i = 0; i < c.dec_depth; ++i) {
+    dec.push_back(plan_block(L, "decoder_blocks." + std::to_string(i) + ".", dd, c.dec_mlp()));
+  }
+  const std::size_t o_dnorm_w = L.copy("decoder_norm.weight", {dd});
+  const std::size_t o_dnorm_b = L.copy("decoder_norm.bias", {dd});
+  const std::size_t o_pred_w = L.linear("decoder_pred.weight", pred_n, dd);
+  const std::size_t o_pred_b = L.copy("decoder_pred.bias", {pred_n});
+  const std::size_t o_cls_row = L.extra(static_cast<std::size_t>(d));
+
+  std::unique_ptr<MaeModel> m(new MaeModel());
+  m->config_ = c;
+  if (auto r = m->params_.allocate(L.total_bytes()); !r) return r.error();
+  float* params = m->params_.as<float>();
+  std::vector<float> tmp;
+  for (const ParamEntry& e : L.entries()) {
+    std::size_t count = 1;
+    for (auto dim : e.shape) count *= static_cast<std::size_t>(dim);
+    float* dst = params + e.offset / sizeof(float);
+    if (e.kind == ParamEntry::kCopy) {
+      if (auto r = st.read_f32(e.name, e.shape, dst); !r) return r.error();
+      continue;
+    }
+    tmp.resize(count);
+    if (auto r = st.read_f32(e.name, e.shape, tmp.data()); !r) return r.error();
+    // conv weight [n, c, p, p] is row-major [n, c*p*p] in patchify's (c, ky, kx) order.
+    t.gemm_pack_nt(tmp.data(), e.n, e.k, e.k, dst);
+  }
+  auto P_ = [&](std::size_t off) { return params + off / sizeof(float); };
+  for (int i = 0; i < d; ++i) P_(o_cls_row)[i] = P_(o_cls)[i] + P_(o_pos)[i];
+
+  // ---- activations: one arena --------------------------------------------------------
+  const int wmax = std::max(d, dd);
+  const int mlp_max = std::max(c.enc_mlp(), c.dec_mlp());
+  const int q_block = (T + (T + 63) / 64 - 1) / ((T + 63) / 64);
+  std::size_t scratch_floats = 0;
+  for (int k : {d, dd, c.enc_mlp(), c.dec_mlp(), patch_k}) {
+    scratch_floats = std::max(scratch_floats, t.gemm_scratch_floats(t.gemm_tile_m, k));
+  }
+  scratch_floats =
+      std::max(scratch_floats, t.attention_scratch_floats(q_block, T, d / c.enc_heads));
+  scratch_floats =
+      std::max(scratch_floats, t.attention_scratch_floats(q_block, T, dd / c.dec_heads));
+  const std::size_t scratch_stride = round_up16(scratch_floats);
+  const std::size_t BT = static_cast<std::size_t>(B) * T;
+
+  ArenaPlan plan;
+  const std::size_t a_in = plan.add<float>(B * m->input_floats_per_item());
+  const std::size_t a_patch = plan.add<float>(static_cast<std::size_t>(B) * P * patch_k);
+  const std::size_t a_x = plan.add<float>(BT * d);
+  const std::size_t a_y = plan.add<float>(BT * dd);
+  const std::size_t a_h = plan.add<float>(BT * wmax);
+  const std::size_t a_qkv = plan.add<float>(BT * 3 * wmax);
+  const std::size_t a_attn = plan.add<float>(BT * wmax);
+  const std::size_t a_mlp = plan.add<float>(BT * mlp_max);
+  const std::size_t a_pred = plan.add<float>(static_cast<std::size_t>(B) * P * pred_n);
+  const std::size_t a_out = plan.add<float>(B * m->output_floats_per_item());
+  const std::size_t a_scratch = plan.add<float>(scratch_stride * pool.size());
+  if (auto r = m->arena_.reserve(plan, options.arena_limit_bytes); !r) return r.error();
+  Arena& A = m->arena_;
+  m->input_ = A.at<float>(a_in);
+  m->output_ = A.at<float>(a_out);
+
+  Graph& g = m->graph_;
+  Builder b{t, g, A.at<float>(a_scratch), scratch_stride, static_cast<float>(c.layer_norm_eps), T};
+
+  // patch embedding
+  auto pf = std::make_unique<PatchifyNode>();
+  pf->image = m->input_;
+  pf->rows = A.at<float>(a_patch);
+  pf->channels = c.in_channels;
+  pf->height = c.image_size;
+  pf->width = c.image_size;
+  pf->patch = p;
+  pf->tile_rows = std::max(1, P / 7);
+  g.add_node("patchify", std::move(pf));
+
+  auto pe = std::make_unique<GemmNode>();
+  pe->table = &t;
+  pe->p.m = P;
+  pe->p.n = d;
+  pe->p.k = patch_k;
+  pe->p.a = A.at<float>(a_patch);
+  pe->p.lda = patch_k;
+  pe->p.packed_b = P_(o_pe_w);
+  pe->p.bias = P_(o_pe_b);
+  pe->p.residual = P_(o_pos) + d;  // pos_embed[1:]
+  pe->p.ldr = d;
+  pe->p.c = A.at<float>(a_x) + d;  // rows 1..T-1 of each item
+  pe->p.ldc = d;
+  pe->rows_scale_with_batch = false;
+  pe->a_item_stride = static_cast<std::ptrdiff_t>(P) * patch_k;
+  pe->c_item_stride = static_cast<std::ptrdiff_t>(T) * d;
+  pe->residual_item_stride = 0;
+  pe->tile_m = t.gemm_tile_m;
+  pe->tile_n = t.gemm_tile_n;
+  pe->scratch = b.scratch;
+  pe->scratch_stride = scratch_stride;
+  g.add_node("patch_embed", std::move(pe));
+
+  auto cls = std::make_unique<SetRowNode>();
+  cls->src = P_(o_cls_row);
+  cls->cols = d;
+  cls->dst = A.at<float>(a_x);
+  cls->item_stride = static_cast<std::ptrdiff_t>(T) * d;
+  g.add_node("cls_token", std::move(cls));
+
+  Work enc_work{A.at<float>(a_x), A.at<float>(a_h), A.at<float>(a_qkv), A.at<float>(a_attn),
+                A.at<float>(a_mlp)};
+  for (int i = 0; i < c.enc_depth; ++i) {
+    b.block("blocks." + std::to_string(i), enc[i], params, enc_work, d, c.enc_heads, c.enc_mlp(),
+            q_block);
+  }
+  b.layer_norm("norm", A.at<float>(a_x), A.at<float>(a_h), d, P_(o_norm_w), P_(o_norm_b));
+
+  auto de = std::make_unique<GemmNode>();
+  de->table = &t;
+  de->p.m = T;
+  de->p.n = dd;
+  de->p.k = d;
+  de->p.a = A.at<float>(a_h);
+  de->p.lda = d;
+  de->p.packed_b = P_(o_de_w);
+  de->p.bias = P_(o_de_b);
+  de->p.residual = P_(o_dpos);
+  de->p.ldr = dd;
+  de->p.c = A.at<float>(a_y);
+  de->p.ldc = dd;
+  de->rows_scale_with_batch = false;
+  de->a_item_stride = static_cast<std::ptrdiff_t>(T) * d;
+  de->c_item_stride = static_cast<std::ptrdiff_t>(T) * dd;
+  de->residual_item_stride = 0;
+  de->tile_m = t.gemm_tile_m;
+  de->tile_n = t.gemm_tile_n;
+  de->scratch = b.scratch;
+  de->scratch_stride = scratch_stride;
+  g.add_node("decoder_embed", std::move(de));
+
+  Work dec_work{A.at<float>(a_y), A.at<float>(a_h), A.at<float>(a_qkv), A.at<float>(a_attn),
+                A.at<float>(a_mlp)};
+  for (int i = 0; i < c.dec_depth; ++i) {
+    b.block("decoder_blocks." + std::to_string(i), dec[i], params, dec_work, dd, c.dec_heads,
+            c.dec_mlp(), q_block);
+  }
+  b.layer_norm("decoder_norm", A.at<float>(a_y), A.at<float>(a_h), dd, P_(o_dnorm_w),
+               P_(o_dnorm_b));
+
+  auto pr = std::make_unique<GemmNode>();
+  pr->table = &t;
+  pr->p.m = P;
+  pr->p.n = pred_n;
+  pr->p.k = dd;
+  pr->p.a = A.at<float>(a_h) + dd;  // skip the CLS row
+  pr->p.lda = dd;
+  pr->p.packed_b = P_(o_pred_w);
+  pr->p.bias = P_(o_pred_b);
+  pr->p.c = A.at<float>(a_pred);
+  pr->p.ldc = pred_n;
+  pr->rows_scale_with_batch = false;
+  pr->a_item_stride = static_cast<std::ptrdiff_t>(T) * dd;
+  pr->c_item_stride = static_cast<std::ptrdiff_t>(P) * pred_n;
+  pr->tile_m = t.gemm_tile_m;
+  pr->tile_n = t.gemm_tile_n;
+  pr->scratch = b.scratch;
+  pr->scratch_stride = scratch_stride;
+  g.add_node("decoder_pred", std::move(pr));
+
+  auto up = std::make_unique<UnpatchifyNode>();
+  up->pred = A.at<float>(a_pred);
+  up->ld_pred = pred_n;
+  up->pred_item_stride = static_cast<std::ptrdiff_t>(P) * pred_n;
+  up->image = m->output_;
+  up->channels = c.out_channels;
+  up->grid_h = G;
+  up->grid_w = G;
+  up->patch = p;
+  g.add_node("unpatchify", std::move(up));
+
+  g.finalize(&pool, options.placement, B);
+  return m;
+}
+
+}  // namespace anomnovic::runtime

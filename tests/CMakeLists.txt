@@ -1,0 +1,64 @@
+# Tests: gtest executables registered with ctest, labelled by kind.
+find_package(GTest REQUIRED)
+include(GoogleTest)
+
+# Heap-call counter (malloc/free interposer) for the no-allocation tests.
+add_library(anomnovic_alloc_counter STATIC support/alloc_counter.cpp)
+target_include_directories(anomnovic_alloc_counter PUBLIC support)
+
+function(anomnovic_add_test name label)
+  add_executable(${name} ${ARGN})
+  target_link_libraries(${name} PRIVATE anomnovic::runtime GTest::gtest GTest::gtest_main)
+  target_include_directories(${name} PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}/support
+                                             ${PROJECT_SOURCE_DIR}/kernels/src)
+  target_compile_options(${name} PRIVATE ${ANOMNOVIC_WARNINGS})
+  gtest_discover_tests(${name} PROPERTIES LABELS ${label} TIMEOUT 600 DISCOVERY_TIMEOUT 60)
+endfunction()
+
+anomnovic_add_test(test_kernels kernel
+  kernels/test_gemm.cpp
+  kernels/test_ops.cpp
+  kernels/test_attention.cpp
+)
+anomnovic_add_test(test_runtime unit
+  unit/test_safetensors.cpp
+  unit/test_npy.cpp
+  unit/test_arena.cpp
+  unit/test_worker_pool.cpp
+  unit/test_cpu_features.cpp
+)
+target_link_libraries(test_runtime PRIVATE anomnovic_alloc_counter)
+anomnovic_add_test(test_mae unit
+  unit/test_mae_graph.cpp
+)
+target_link_libraries(test_mae PRIVATE anomnovic_alloc_counter)
+
+if(ANOMNOVIC_WITH_TORCH)
+  # libtorch reference of the MAE (golden test and the bench's libtorch baseline link it).
+  add_library(anomnovic_torch_mae STATIC support/torch_mae.cpp)
+  target_include_directories(anomnovic_torch_mae PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
+  target_link_libraries(anomnovic_torch_mae PUBLIC anomnovic::runtime ${TORCH_LIBRARIES}
+    PRIVATE nlohmann_json::nlohmann_json)
+  target_compile_options(anomnovic_torch_mae PRIVATE ${ANOMNOVIC_WARNINGS})
+  anomnovic_add_test(test_torch_mae golden support/torch_mae_smoke.cpp)
+  target_link_libraries(test_torch_mae PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES}
+    nlohmann_json::nlohmann_json)
+  anomnovic_add_test(test_mae_golden golden golden/test_mae_golden.cpp)
+  target_link_libraries(test_mae_golden PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})
+endif()
+
+# libFuzzer target for the safetensors reader (clang only; off by default). The reader's
+# sources are compiled into the target so that they carry the fuzzer's coverage hooks.
+option(ANOMNOVIC_BUILD_FUZZ "Build libFuzzer targets (needs clang)" OFF)
+if(ANOMNOVIC_BUILD_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID MATCHES "Clang")
+    message(FATAL_ERROR "ANOMNOVIC_BUILD_FUZZ needs clang (libFuzzer)")
+  endif()
+  add_executable(fuzz_safetensors fuzz/fuzz_safetensors.cpp
+    ${PROJECT_SOURCE_DIR}/runtime/src/safetensors.cpp ${PROJECT_SOURCE_DIR}/runtime/src/status.cpp)
+  target_include_directories(fuzz_safetensors PRIVATE ${PROJECT_SOURCE_DIR}/runtime/include)
+  target_link_libraries(fuzz_safetensors PRIVATE nlohmann_json::nlohmann_json)
+  target_compile_options(fuzz_safetensors PRIVATE -fsanitize=fuzzer,address,undefined
+    -fno-sanitize-recover=undefined)
+  target_link_options(fuzz_safetensors PRIVATE -fsanitize=fuzzer,address,undefined)
+endif()

@@ -1,0 +1,92 @@
+// Golden: our MAE graph against an independent libtorch (torch::nn) implementation with the
+// same random weights, exported to safetensors by this test. Paper configuration: encoder
+// 6 x 768 / 12 heads, decoder 8 x 512 / 16 heads, MLP ratio 4, 224 px, patch 16, 5 channels.
+#include <gtest/gtest.h>
+#include <torch/torch.h>
+#include <unistd.h>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+
+#include "anomnovic/runtime/mae.hpp"
+#include "torch_mae.hpp"
+
+namespace anomnovic {
+namespace {
+
+struct Diff {
+  double rel_l2 = 0;
+  double max_abs = 0;
+  double ref_rms = 0;
+};
+
+Diff compare(const float* got, const torch::Tensor& want_t) {
+  const torch::Tensor want = want_t.contiguous();
+  const float* w = want.data_ptr<float>();
+  const std::int64_t n = want.numel();
+  double err = 0, norm = 0, max_abs = 0;
+  for (std::int64_t i = 0; i < n; ++i) {
+    const double d = static_cast<double>(got[i]) - w[i];
+    err += d * d;
+    norm += static_cast<double>(w[i]) * w[i];
+    max_abs = std::max(max_abs, std::fabs(d));
+  }
+  return {std::sqrt(err / norm), max_abs, std::sqrt(norm / n)};
+}
+
+class MaeGoldenTest : public ::testing::TestWithParam<kernels::Isa> {};
+
+TEST_P(MaeGoldenTest, PaperConfigurationMatchesLibtorch) {
+  const kernels::Isa isa = GetParam();
+  if (!kernels::isa_supported(isa)) GTEST_SKIP() << "CPU lacks this ISA";
+  torch::set_num_threads(1);
+  torch::NoGradGuard no_grad;
+  const std::string dir =
+      (std::filesystem::temp_directory_path() / ("anomnovic_golden_" + std::to_string(getpid())))
+          .string();
+  testing::MaeConfig tc;  // paper configuration
+  auto ref = std::make_shared<testing::TorchMae>(tc, /*seed=*/20261213);
+  ref->eval();
+  ASSERT_TRUE(testing::export_mae(*ref, tc, dir));
+
+  torch::manual_seed(7);
+  const torch::Tensor x = torch::randn({2, 3, 224, 224});
+  const torch::Tensor want = ref->forward(x);  // [2, 5, 224, 224]
+  ASSERT_EQ(want.size(1), 5);
+
+  runtime::WorkerPoolConfig pc;
+  pc.threads = 2;
+  auto pool = runtime::WorkerPool::create(pc);
+  ASSERT_TRUE(pool);
+  runtime::MaeOptions o;
+  o.isa = isa;
+  o.max_batch = 2;
+  auto model = runtime::MaeModel::load(dir, **pool, o);
+  ASSERT_TRUE(model) << model.error().message;
+  std::memcpy((*model)->input(), x.contiguous().data_ptr<float>(), x.numel() * sizeof(float));
+  (*model)->run(2);
+
+  const Diff d = compare((*model)->output(), want);
+  std::printf("isa %s: relative L2 error %.3g, max |diff| %.3g (output rms %.3g)\n",
+              kernels::to_string(isa), d.rel_l2, d.max_abs, d.ref_rms);
+  // Bound: fp32 with different (but fixed) summation orders. Each dot product of length K
+  // carries a relative error of order sqrt(K) * 2^-24 ~ 3e-6 (K = 3072) and 14 residual
+  // blocks plus layer norms pass it on without growing it much: measured ~1e-6.
+  // 2e-5 is an order of magnitude above that and several orders below any real bug (a
+  // wrong index, a missed bias or a wrong GELU give errors of 1e-2 to 1).
+  EXPECT_LT(d.rel_l2, 2e-5);
+  // Worst element: measured ~5e-6 at output rms ~0.8; 1e-4 x rms keeps a 20x margin.
+  EXPECT_LT(d.max_abs, 1e-4 * std::max(1.0, d.ref_rms));
+  std::filesystem::remove_all(dir);
+}
+
+INSTANTIATE_TEST_SUITE_P(Isas, MaeGoldenTest,
+                         ::testing::Values(kernels::Isa::kScalar, kernels::Isa::kAvx2,
+                                           kernels::Isa::kAvx512),
+                         [](const auto& info) {
+                           return std::string(kernels::to_string(info.param));
+                         });
+
+}  // namespace
+}  // namespace anomnovic
