@@ -119,6 +119,7 @@ struct Builder {
   std::size_t scratch_stride;
   float eps;
   int tokens;
+  int max_batch;
 
   void gemm(const std::string& name, const float* a, int lda, const float* w, const float* bias,
             float* c, int ldc, int n, int k, Activation act, const float* residual) {
@@ -137,8 +138,7 @@ struct Builder {
     node->p.ldc = ldc;
     node->p.act = act;
     node->rows_scale_with_batch = true;
-    node->tile_m = t.gemm_tile_m;
-    node->tile_n = t.gemm_tile_n;
+    choose_gemm_tiles(t, tokens * max_batch, n, &node->tile_m, &node->tile_n);
     node->scratch = scratch;
     node->scratch_stride = scratch_stride;
     g.add_node(name, std::move(node));
@@ -395,10 +395,12 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   // ---- activations: one arena --------------------------------------------------------
   const int wmax = std::max(d, dd);
   const int mlp_max = std::max(c.enc_mlp(), c.dec_mlp());
-  const int q_block = (T + (T + 63) / 64 - 1) / ((T + 63) / 64);
+  // One attention tile per (item, head) up to 256 queries: K and V are packed once per head.
+  const int q_blocks = (T + 255) / 256;
+  const int q_block = (T + q_blocks - 1) / q_blocks;
   std::size_t scratch_floats = 0;
   for (int k : {d, dd, c.enc_mlp(), c.dec_mlp(), patch_k}) {
-    scratch_floats = std::max(scratch_floats, t.gemm_scratch_floats(t.gemm_tile_m, k));
+    scratch_floats = std::max(scratch_floats, t.gemm_scratch_floats(kGemmMaxTileM, k));
   }
   scratch_floats =
       std::max(scratch_floats, t.attention_scratch_floats(q_block, T, d / c.enc_heads));
@@ -425,7 +427,8 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   m->output_ = A.at<float>(a_out);
 
   Graph& g = m->graph_;
-  Builder b{t, g, A.at<float>(a_scratch), scratch_stride, static_cast<float>(c.layer_norm_eps), T};
+  Builder b{t, g, A.at<float>(a_scratch), scratch_stride, static_cast<float>(c.layer_norm_eps),
+            T, B};
 
   // patch embedding
   auto pf = std::make_unique<PatchifyNode>();
@@ -455,8 +458,7 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   pe->a_item_stride = static_cast<std::ptrdiff_t>(P) * patch_k;
   pe->c_item_stride = static_cast<std::ptrdiff_t>(T) * d;
   pe->residual_item_stride = 0;
-  pe->tile_m = t.gemm_tile_m;
-  pe->tile_n = t.gemm_tile_n;
+  choose_gemm_tiles(t, pe->p.m, pe->p.n, &pe->tile_m, &pe->tile_n);
   pe->scratch = b.scratch;
   pe->scratch_stride = scratch_stride;
   g.add_node("patch_embed", std::move(pe));
@@ -493,8 +495,7 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   de->a_item_stride = static_cast<std::ptrdiff_t>(T) * d;
   de->c_item_stride = static_cast<std::ptrdiff_t>(T) * dd;
   de->residual_item_stride = 0;
-  de->tile_m = t.gemm_tile_m;
-  de->tile_n = t.gemm_tile_n;
+  choose_gemm_tiles(t, de->p.m, de->p.n, &de->tile_m, &de->tile_n);
   de->scratch = b.scratch;
   de->scratch_stride = scratch_stride;
   g.add_node("decoder_embed", std::move(de));
@@ -522,8 +523,7 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   pr->rows_scale_with_batch = false;
   pr->a_item_stride = static_cast<std::ptrdiff_t>(T) * dd;
   pr->c_item_stride = static_cast<std::ptrdiff_t>(P) * pred_n;
-  pr->tile_m = t.gemm_tile_m;
-  pr->tile_n = t.gemm_tile_n;
+  choose_gemm_tiles(t, pr->p.m, pr->p.n, &pr->tile_m, &pr->tile_n);
   pr->scratch = b.scratch;
   pr->scratch_stride = scratch_stride;
   g.add_node("decoder_pred", std::move(pr));

@@ -161,6 +161,12 @@ const NodeOps SetRowNode::kOps = {set_row_tiles, set_row_tile};
 const NodeOps PatchifyNode::kOps = {patchify_tiles, patchify_tile};
 const NodeOps UnpatchifyNode::kOps = {unpatchify_tiles, unpatchify_tile};
 
+void choose_gemm_tiles(const kernels::KernelTable& t, int m, int n, int* tile_m, int* tile_n) {
+  *tile_m = m <= kGemmMaxTileM ? m : (192 / t.gemm_mr) * t.gemm_mr;
+  const int panels = ceil_div(n, t.gemm_nr);
+  *tile_n = ceil_div(panels, 4) * t.gemm_nr;
+}
+
 void Graph::finalize(WorkerPool* pool, Placement placement, int max_batch) {
   pool_ = pool;
   placement_ = placement;

@@ -113,6 +113,14 @@ struct GemmNode {
   std::size_t scratch_stride = 0;
 };
 
+// Tile sizes for a GEMM output of m x n, from the shape alone (never from the thread count).
+// Small m (one image's tokens) is not cut at all: each tile then reads only its own columns
+// of B, so workers never stream the same weights twice, and A is packed once per tile.
+// Columns are cut into 4 tiles of whole micro-panels: measured on the MAE at 2 threads, more
+// tiles cost more in A re-packing (each tile packs all of A) than they gain in balance.
+inline constexpr int kGemmMaxTileM = 256;
+void choose_gemm_tiles(const kernels::KernelTable& t, int m, int n, int* tile_m, int* tile_n);
+
 // y = layer_norm(x) over rows (rows_per_item * batch rows). Tiles of tile_rows rows.
 struct LayerNormNode {
   static const NodeOps kOps;
