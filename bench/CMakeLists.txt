@@ -21,3 +21,7 @@ if(ANOMNOVIC_WITH_TORCH AND TARGET anomnovic_torch_mae)
   target_compile_definitions(anomnovic-bench PRIVATE ANOMNOVIC_BENCH_WITH_TORCH=1)
   target_link_libraries(anomnovic-bench PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})
 endif()
+# Eigen is header-only: its SIMD level is the compile flags'. Build the kernel bench (the only
+# place Eigen runs) for AVX-512 so the comparison is fair; it needs an AVX-512 CPU to run.
+set_source_files_properties(bench_kernels.cpp
+  PROPERTIES COMPILE_OPTIONS "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx2;-mfma")

@@ -33,6 +33,13 @@ anomnovic_add_test(test_mae unit
 )
 target_link_libraries(test_mae PRIVATE anomnovic_alloc_counter)
 
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+anomnovic_add_test(test_cli unit unit/test_cli_infer.cpp)
+target_link_libraries(test_cli PRIVATE anomnovic::component ${OpenCV_LIBS})
+target_include_directories(test_cli SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_compile_definitions(test_cli PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+add_dependencies(test_cli anomnovic)
+
 if(ANOMNOVIC_WITH_TORCH)
   # libtorch reference of the MAE (golden test and the bench's libtorch baseline link it).
   add_library(anomnovic_torch_mae STATIC support/torch_mae.cpp)
