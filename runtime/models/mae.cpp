@@ -144,6 +144,39 @@ struct Builder {
     g.add_node(name, std::move(node));
   }
 
+  // A GEMM applied to each batch item separately (m rows per item): for row offsets inside an
+  // item (skip the CLS row) and a residual shared by all items (positional tables).
+  struct ItemOperand {
+    const float* ptr;
+    int ld;
+    std::ptrdiff_t item_stride;
+  };
+  void item_gemm(const std::string& name, int m, int n, int k, ItemOperand a, const float* w,
+                 const float* bias, const float* shared_residual, float* c, int ldc,
+                 std::ptrdiff_t c_item_stride) {
+    auto node = std::make_unique<GemmNode>();
+    node->table = &t;
+    node->p.m = m;
+    node->p.n = n;
+    node->p.k = k;
+    node->p.a = a.ptr;
+    node->p.lda = a.ld;
+    node->p.packed_b = w;
+    node->p.bias = bias;
+    node->p.residual = shared_residual;
+    node->p.ldr = shared_residual != nullptr ? ldc : 0;
+    node->p.c = c;
+    node->p.ldc = ldc;
+    node->rows_scale_with_batch = false;
+    node->a_item_stride = a.item_stride;
+    node->c_item_stride = c_item_stride;
+    node->residual_item_stride = 0;
+    choose_gemm_tiles(t, m, n, &node->tile_m, &node->tile_n);
+    node->scratch = scratch;
+    node->scratch_stride = scratch_stride;
+    g.add_node(name, std::move(node));
+  }
+
   void layer_norm(const std::string& name, const float* x, float* y, int d, const float* w,
                   const float* b) {
     auto node = std::make_unique<LayerNormNode>();
@@ -441,27 +474,10 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   pf->tile_rows = std::max(1, P / 7);
   g.add_node("patchify", std::move(pf));
 
-  auto pe = std::make_unique<GemmNode>();
-  pe->table = &t;
-  pe->p.m = P;
-  pe->p.n = d;
-  pe->p.k = patch_k;
-  pe->p.a = A.at<float>(a_patch);
-  pe->p.lda = patch_k;
-  pe->p.packed_b = P_(o_pe_w);
-  pe->p.bias = P_(o_pe_b);
-  pe->p.residual = P_(o_pos) + d;  // pos_embed[1:]
-  pe->p.ldr = d;
-  pe->p.c = A.at<float>(a_x) + d;  // rows 1..T-1 of each item
-  pe->p.ldc = d;
-  pe->rows_scale_with_batch = false;
-  pe->a_item_stride = static_cast<std::ptrdiff_t>(P) * patch_k;
-  pe->c_item_stride = static_cast<std::ptrdiff_t>(T) * d;
-  pe->residual_item_stride = 0;
-  choose_gemm_tiles(t, pe->p.m, pe->p.n, &pe->tile_m, &pe->tile_n);
-  pe->scratch = b.scratch;
-  pe->scratch_stride = scratch_stride;
-  g.add_node("patch_embed", std::move(pe));
+  // patch rows -> x rows 1..T-1 of each item, + pos_embed[1:]
+  b.item_gemm("patch_embed", P, d, patch_k,
+              {A.at<float>(a_patch), patch_k, std::ptrdiff_t{P} * patch_k}, P_(o_pe_w), P_(o_pe_b),
+              P_(o_pos) + d, A.at<float>(a_x) + d, d, std::ptrdiff_t{T} * d);
 
   auto cls = std::make_unique<SetRowNode>();
   cls->src = P_(o_cls_row);
@@ -478,27 +494,8 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   }
   b.layer_norm("norm", A.at<float>(a_x), A.at<float>(a_h), d, P_(o_norm_w), P_(o_norm_b));
 
-  auto de = std::make_unique<GemmNode>();
-  de->table = &t;
-  de->p.m = T;
-  de->p.n = dd;
-  de->p.k = d;
-  de->p.a = A.at<float>(a_h);
-  de->p.lda = d;
-  de->p.packed_b = P_(o_de_w);
-  de->p.bias = P_(o_de_b);
-  de->p.residual = P_(o_dpos);
-  de->p.ldr = dd;
-  de->p.c = A.at<float>(a_y);
-  de->p.ldc = dd;
-  de->rows_scale_with_batch = false;
-  de->a_item_stride = static_cast<std::ptrdiff_t>(T) * d;
-  de->c_item_stride = static_cast<std::ptrdiff_t>(T) * dd;
-  de->residual_item_stride = 0;
-  choose_gemm_tiles(t, de->p.m, de->p.n, &de->tile_m, &de->tile_n);
-  de->scratch = b.scratch;
-  de->scratch_stride = scratch_stride;
-  g.add_node("decoder_embed", std::move(de));
+  b.item_gemm("decoder_embed", T, dd, d, {A.at<float>(a_h), d, std::ptrdiff_t{T} * d}, P_(o_de_w),
+              P_(o_de_b), P_(o_dpos), A.at<float>(a_y), dd, std::ptrdiff_t{T} * dd);
 
   Work dec_work{A.at<float>(a_y), A.at<float>(a_h), A.at<float>(a_qkv), A.at<float>(a_attn),
                 A.at<float>(a_mlp)};
@@ -509,24 +506,10 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   b.layer_norm("decoder_norm", A.at<float>(a_y), A.at<float>(a_h), dd, P_(o_dnorm_w),
                P_(o_dnorm_b));
 
-  auto pr = std::make_unique<GemmNode>();
-  pr->table = &t;
-  pr->p.m = P;
-  pr->p.n = pred_n;
-  pr->p.k = dd;
-  pr->p.a = A.at<float>(a_h) + dd;  // skip the CLS row
-  pr->p.lda = dd;
-  pr->p.packed_b = P_(o_pred_w);
-  pr->p.bias = P_(o_pred_b);
-  pr->p.c = A.at<float>(a_pred);
-  pr->p.ldc = pred_n;
-  pr->rows_scale_with_batch = false;
-  pr->a_item_stride = static_cast<std::ptrdiff_t>(T) * dd;
-  pr->c_item_stride = static_cast<std::ptrdiff_t>(P) * pred_n;
-  choose_gemm_tiles(t, pr->p.m, pr->p.n, &pr->tile_m, &pr->tile_n);
-  pr->scratch = b.scratch;
-  pr->scratch_stride = scratch_stride;
-  g.add_node("decoder_pred", std::move(pr));
+  // rows 1..T-1 (the CLS row is dropped) -> per-patch predictions
+  b.item_gemm("decoder_pred", P, pred_n, dd, {A.at<float>(a_h) + dd, dd, std::ptrdiff_t{T} * dd},
+              P_(o_pred_w), P_(o_pred_b), nullptr, A.at<float>(a_pred), pred_n,
+              std::ptrdiff_t{P} * pred_n);
 
   auto up = std::make_unique<UnpatchifyNode>();
   up->pred = A.at<float>(a_pred);
