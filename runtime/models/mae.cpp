@@ -406,6 +406,7 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
 
   std::unique_ptr<MaeModel> m(new MaeModel());
   m->config_ = c;
+  m->max_batch_ = options.max_batch;
   if (auto r = m->params_.allocate(L.total_bytes()); !r) return r.error();
   float* params = m->params_.as<float>();
   std::vector<float> tmp;

@@ -3,6 +3,7 @@
 #include <cstdint>
 
 #include "anomnovic/runtime/arena.hpp"
+#include "anomnovic/runtime/tensor.hpp"
 
 namespace anomnovic::runtime {
 namespace {
@@ -49,6 +50,29 @@ TEST(AlignedBufferTest, MoveTransfersOwnership) {
   EXPECT_EQ(b.data(), p);
   EXPECT_EQ(a.data(), nullptr);
   EXPECT_EQ(b.size_bytes(), 256u);
+}
+
+TEST(TensorViewTest, ContiguousViewHasRowMajorStridesAndIndexesItems) {
+  float buf[2 * 3 * 4] = {};
+  for (int i = 0; i < 24; ++i) buf[i] = static_cast<float>(i);
+  const TensorView sut = TensorView::contiguous(buf, {2, 3, 4});
+  EXPECT_EQ(sut.numel(), 24);
+  EXPECT_EQ(sut.strides[0], 12);
+  EXPECT_EQ(sut.strides[2], 1);
+  EXPECT_TRUE(sut.is_contiguous());
+  const TensorView item = sut[1];
+  EXPECT_EQ(item.rank, 2);
+  EXPECT_EQ(item.shape[0], 3);
+  EXPECT_EQ(item.data[0], 12.0f);
+  EXPECT_EQ(item[2].data[3], 23.0f);
+}
+
+TEST(TensorViewTest, TransposedStridesAreNotContiguous) {
+  float buf[6] = {};
+  TensorView sut = TensorView::contiguous(buf, {2, 3});
+  std::swap(sut.shape[0], sut.shape[1]);
+  std::swap(sut.strides[0], sut.strides[1]);
+  EXPECT_FALSE(sut.is_contiguous());
 }
 
 }  // namespace

@@ -262,11 +262,17 @@ TEST(MaeBatchTest, EachBatchItemEqualsItsBatchOneResult) {
     inputs.push_back(random_input(**m, 100 + s));
     singles.push_back(run_once(**m, inputs.back()));
   }
-  const std::size_t in_n = (*m)->input_floats_per_item(), out_n = (*m)->output_floats_per_item();
-  for (int b = 0; b < 3; ++b) std::memcpy((*m)->input() + b * in_n, inputs[b].data(), in_n * 4);
-  (*m)->run(3);
+  const TensorView in = (*m)->input_view();
+  ASSERT_EQ(in.shape[0], 3);
+  ASSERT_EQ(in[0].numel(), static_cast<std::int64_t>((*m)->input_floats_per_item()));
   for (int b = 0; b < 3; ++b) {
-    std::vector<float> got((*m)->output() + b * out_n, (*m)->output() + (b + 1) * out_n);
+    std::memcpy(in[b].data, inputs[b].data(), inputs[b].size() * sizeof(float));
+  }
+  (*m)->run(3);
+  const ConstTensorView out = (*m)->output_view();
+  EXPECT_EQ(out.shape[1], 5);
+  for (int b = 0; b < 3; ++b) {
+    std::vector<float> got(out[b].data, out[b].data + out[b].numel());
     expect_bitwise_equal(got, singles[b], "batch item " + std::to_string(b));
   }
 }

@@ -23,6 +23,7 @@
 #include "anomnovic/runtime/graph.hpp"
 #include "anomnovic/runtime/safetensors.hpp"
 #include "anomnovic/runtime/status.hpp"
+#include "anomnovic/runtime/tensor.hpp"
 #include "anomnovic/runtime/worker_pool.hpp"
 
 namespace anomnovic::runtime {
@@ -81,6 +82,15 @@ class MaeModel {
   std::size_t input_floats_per_item() const noexcept;
   // [max_batch][out_channels][image_size][image_size], valid after run().
   const float* output() const noexcept { return output_; }
+  // The same buffers as views: [max_batch, channels, image_size, image_size].
+  TensorView input_view() noexcept {
+    return TensorView::contiguous(
+        input_, {max_batch_, config_.in_channels, config_.image_size, config_.image_size});
+  }
+  ConstTensorView output_view() const noexcept {
+    return ConstTensorView::contiguous(
+        output_, {max_batch_, config_.out_channels, config_.image_size, config_.image_size});
+  }
   std::size_t output_floats_per_item() const noexcept;
 
   void run(int batch) noexcept { graph_.run(batch); }
@@ -96,6 +106,7 @@ class MaeModel {
   Graph graph_;
   float* input_ = nullptr;
   float* output_ = nullptr;
+  int max_batch_ = 1;
 };
 
 }  // namespace anomnovic::runtime
