@@ -9,6 +9,7 @@ add_library(anomnovic_runtime STATIC
   src/graph.cpp
   src/json_config.cpp
   models/mae.cpp
+  models/novic_decoder.cpp
 )
 add_library(anomnovic::runtime ALIAS anomnovic_runtime)
 target_include_directories(anomnovic_runtime PUBLIC

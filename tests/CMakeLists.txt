@@ -32,6 +32,10 @@ anomnovic_add_test(test_mae unit
   unit/test_mae_graph.cpp
 )
 target_link_libraries(test_mae PRIVATE anomnovic_alloc_counter)
+anomnovic_add_test(test_novic_decoder golden golden/test_novic_decoder.cpp)
+target_link_libraries(test_novic_decoder PRIVATE anomnovic_alloc_counter nlohmann_json::nlohmann_json)
+target_compile_definitions(test_novic_decoder PRIVATE
+  ANOMNOVIC_NOVIC_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/novic-decoder")
 
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 anomnovic_add_test(test_cli unit unit/test_cli_infer.cpp)
