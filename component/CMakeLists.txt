@@ -4,6 +4,8 @@ find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 add_library(anomnovic_component STATIC
   src/image_io.cpp
   src/infer_mae.cpp
+  src/localize.cpp
+  src/crops.cpp
 )
 add_library(anomnovic::component ALIAS anomnovic_component)
 target_include_directories(anomnovic_component PUBLIC

@@ -1,0 +1,174 @@
+// localize.hpp: the MAE's five output maps -> class-agnostic anomaly boxes in frame pixels
+// (AnomNOVIC §3.3-3.4; docs/localization.md lists every parameter, its default and how to tune
+// it).
+//
+//   auto loc = Localizer::configure(LocalizeConfig{}, 224, 32);   // allocates, validates
+//   if (!loc) { report(loc.error().message); }
+//   Box boxes[32];
+//   int n = loc->run(mae_out, mae_in, 1920, 1440, boxes);          // per frame: no alloc
+//
+// Per frame (S = map_size, maps are planar row-major [c][y][x]):
+//  1. P_t = sigmoid(mae_out[3]), P_a = sigmoid(mae_out[4]).
+//  2. P_t is smoothed by a circular mean filter (disc dx^2 + dy^2 <= r^2, r = 4 -> 9x9 window,
+//     49 taps) and thresholded: M_t = (filtered > table_threshold).
+//  3. Anomaly mask M_a = (P_a * M_t > anomaly_threshold).
+//  4. S_r = min(M_t * sum_c w_c |Î_c - I_c| / recon_scale, 1) in the MAE's normalised space (w_c =
+//     recon_channel_weight, default 1; set w_c = std_c for de-normalised [0,1] RGB errors);
+//     recon mask M_r = (S_r > recon_threshold).
+//  5. Connected components (4- or 8-connected) of M_a and M_r with area >= min_area; labels are
+//     assigned in raster order of each component's first pixel; at most max_components per type
+//     are kept (later ones in raster order are dropped and counted in dropped_components()).
+//  6. Component score = mean of the lower half of its score values (P_a * M_t for M_a, S_r for
+//     M_r): sort ascending, mean of the first ceil(n/2) values.
+//  7. Dedupe: greedy NMS over the union of both sets, by score descending (ties: mask-based
+//     first, then raster order): a box is dropped if its box IoU with an already kept box is >
+//     merge_iou. A kept box that suppressed a box of the other type gets source kMerged.
+//  8. Multi-intersect filter: among the survivors of 7, a box is dropped if at least
+//     multi_intersect_count survivors of the other type have intersection / min(area own, area
+//     other) > multi_intersect_frac (flags are computed for all boxes first, then applied).
+//  9. Score adjustment: score' = score * max(score_floor, best), best = the highest IoU (box IoU,
+//  or
+//     segmentation IoU if use_mask_iou) with any component of the other type found in step 5
+//     (before steps 7 and 8). Boxes with score' < min_score are dropped.
+// 10. Box [x0, x1) x [y0, y1) in map pixels -> frame pixels by x * W/S, y * H/S (the frame was
+//     squash-resized to S x S), clipped to the frame; sorted by score descending (stable), at most
+//     max_detections.
+#pragma once
+
+#include <cstdint>
+#include <span>
+#include <vector>
+
+#include "anomnovic/runtime/status.hpp"
+
+namespace anomnovic::component {
+
+enum class BoxSource : std::uint8_t {
+  kMask = 0,    // connected component of the binary anomaly mask
+  kRecon = 1,   // connected component of the binary reconstruction-error mask
+  kMerged = 2,  // survivor of a cross-type dedupe (IoU > merge_iou with the other type)
+};
+
+// A detection in frame pixels: [x, x + w) x [y, y + h), continuous coordinates.
+struct Box {
+  float x = 0.0f;
+  float y = 0.0f;
+  float w = 0.0f;
+  float h = 0.0f;
+  float score = 0.0f;
+  BoxSource source = BoxSource::kMask;
+};
+
+enum class FilterBorder : std::uint8_t {
+  kValidMean = 0,  // mean over the disc taps that lie inside the map (no border bias)
+  kZero = 1,       // taps outside the map count as 0 (sum / full tap count; erodes at borders)
+};
+
+// Every value is unknown upstream ([?] in models.md §3.4); the defaults are starting points to be
+// tuned on a trained model (docs/localization.md).
+struct LocalizeConfig {
+  int table_filter_radius = 4;  // disc radius; 4 gives the paper's circular 9x9 mean filter
+  FilterBorder table_filter_border = FilterBorder::kValidMean;  // taps outside the map
+  float table_threshold = 0.5f;                                 // M_t = filtered table prob > this
+  float anomaly_threshold = 0.5f;                               // M_a = masked anomaly prob > this
+  // s_r: the weighted L1 error over the 3 channels at which S_r saturates at 1. In ImageNet-
+  // normalised space (std ~0.225) 1.0 is about 0.075 absolute [0,1] error per channel.
+  float recon_scale = 1.0f;
+  float recon_channel_weight[3] = {1.0f, 1.0f, 1.0f};  // w_c in S_r; std_c de-normalises
+  float recon_threshold = 0.5f;                        // M_r = S_r > this
+  int connectivity = 8;                                // 4 or 8
+  int min_area = 16;                  // components with fewer map pixels are dropped (224^2 map)
+  int max_components = 256;           // per type and frame (bounds the buffers)
+  float merge_iou = 0.65f;            // paper: pairs with box IoU > 0.65 keep the higher score
+  float multi_intersect_frac = 0.5f;  // intersection / min(area) above which boxes "intersect"
+  int multi_intersect_count = 2;      // drop a box intersecting at least this many of the other
+  float score_floor = 0.5f;           // score' = score * max(score_floor, best IoU); 1 disables
+  bool use_mask_iou = false;          // best IoU from segmentations instead of boxes
+  float min_score = 0.0f;             // drop boxes with score' below this
+};
+
+// A connected component in map pixels (debug / tests): box [x0, x1) x [y0, y1).
+struct Component {
+  int x0 = 0, y0 = 0, x1 = 0, y1 = 0;
+  int area = 0;
+  float score = 0.0f;  // lower-half mean (step 6), before adjustment
+};
+
+class Localizer {
+ public:
+  // Validates cfg (ranges; errors name the field and the value) and preallocates every buffer
+  // for map_size x map_size maps and max_detections output boxes.
+  static runtime::Expected<Localizer> configure(const LocalizeConfig& cfg, int map_size,
+                                                int max_detections);
+
+  // mae_out: [5][S][S] (RGB reconstruction 0..2, table logit 3, anomaly logit 4); mae_in:
+  // [3][S][S], the MAE input in the same normalised space. Writes at most max_detections boxes to
+  // `out` and returns their count, or -1 if frame_w or frame_h <= 0 (nothing written). No heap
+  // allocation, no lock, no throw.
+  int run(const float* mae_out, const float* mae_in, int frame_w, int frame_h, Box* out) noexcept;
+
+  // Intermediate results of the last run() (valid until the next run), S x S row-major.
+  std::span<const float> table_filtered() const noexcept { return table_filt_; }
+  std::span<const std::uint8_t> table_mask() const noexcept { return table_mask_; }
+  std::span<const float> anomaly_prob() const noexcept { return anom_prob_; }  // P_a * M_t
+  std::span<const std::uint8_t> anomaly_mask() const noexcept { return anom_mask_; }
+  std::span<const float> recon_score() const noexcept { return recon_score_; }  // S_r
+  std::span<const std::uint8_t> recon_mask() const noexcept { return recon_mask_; }
+  std::span<const Component> mask_components() const noexcept {
+    return {comps_[0].data(), static_cast<std::size_t>(n_comps_[0])};
+  }
+  std::span<const Component> recon_components() const noexcept {
+    return {comps_[1].data(), static_cast<std::size_t>(n_comps_[1])};
+  }
+  int dropped_components() const noexcept { return dropped_; }  // over max_components, last run
+  int map_size() const noexcept { return size_; }
+  int max_detections() const noexcept { return max_det_; }
+  const LocalizeConfig& config() const noexcept { return cfg_; }
+
+ private:
+  struct Cand {
+    int type;  // 0 mask, 1 recon
+    int index;
+    float score;
+    bool alive;
+    bool merged;
+  };
+  Localizer() = default;
+  void components(int type, const std::uint8_t* mask, const float* score) noexcept;
+
+  LocalizeConfig cfg_;
+  int size_ = 0;
+  int max_det_ = 0;
+  std::vector<float> table_prob_, table_filt_, anom_prob_, recon_score_;
+  std::vector<double> prefix_;  // (S + 1) per row, for the disc filter
+  std::vector<std::uint8_t> table_mask_, anom_mask_, recon_mask_;
+  std::vector<std::int32_t> labels_[2];  // kept component index per pixel, or -1
+  std::vector<std::int32_t> queue_;      // BFS queue = the component's pixels
+  std::vector<float> values_;            // score values of one component
+  std::vector<Component> comps_[2];
+  int n_comps_[2] = {0, 0};
+  int dropped_ = 0;
+  std::vector<std::int32_t> inter_;  // [max_components][max_components] pixel intersections
+  std::vector<float> best_iou_[2];
+  std::vector<Cand> cands_;
+  std::vector<std::uint8_t> drop_;
+};
+
+// Building blocks (exposed for tests; all no-alloc, buffers supplied by the caller).
+namespace localize_detail {
+
+// Number of taps of the disc dx^2 + dy^2 <= r^2.
+int disc_tap_count(int radius) noexcept;
+// Circular mean filter of in [S][S] into out; prefix holds S * (S + 1) doubles.
+void circular_mean_filter(const float* in, int size, int radius, FilterBorder border,
+                          double* prefix, float* out) noexcept;
+// Mean of the ceil(n/2) smallest values (reorders `values`); 0 for n == 0.
+float lower_half_mean(float* values, int n) noexcept;
+// IoU of boxes [x0, x1) x [y0, y1); 0 if both are empty.
+float box_iou(const Component& a, const Component& b) noexcept;
+// Intersection area / min(area a, area b) of the boxes; 0 if either is empty.
+float box_intersect_over_min(const Component& a, const Component& b) noexcept;
+
+}  // namespace localize_detail
+
+}  // namespace anomnovic::component

@@ -1,0 +1,390 @@
+#include "anomnovic/component/localize.hpp"
+
+#include <algorithm>
+#include <cmath>
+#include <string>
+
+namespace anomnovic::component {
+
+using runtime::Status;
+
+namespace localize_detail {
+
+namespace {
+constexpr int kMaxRadius = 32;
+
+// Largest h with h^2 <= r^2 - dy^2, for dy in [-r, r].
+void disc_half_widths(int radius, int* hw) noexcept {
+  for (int dy = -radius; dy <= radius; ++dy) {
+    const int rem = radius * radius - dy * dy;
+    int h = 0;
+    while ((h + 1) * (h + 1) <= rem) ++h;
+    hw[dy + radius] = h;
+  }
+}
+}  // namespace
+
+int disc_tap_count(int radius) noexcept {
+  int hw[2 * kMaxRadius + 1];
+  disc_half_widths(radius, hw);
+  int n = 0;
+  for (int i = 0; i <= 2 * radius; ++i) n += 2 * hw[i] + 1;
+  return n;
+}
+
+void circular_mean_filter(const float* in, int size, int radius, FilterBorder border,
+                          double* prefix, float* out) noexcept {
+  const int stride = size + 1;
+  for (int y = 0; y < size; ++y) {
+    double acc = 0.0;
+    double* p = prefix + static_cast<std::size_t>(y) * stride;
+    p[0] = 0.0;
+    const float* row = in + static_cast<std::size_t>(y) * size;
+    for (int x = 0; x < size; ++x) {
+      acc += row[x];
+      p[x + 1] = acc;
+    }
+  }
+  int hw[2 * kMaxRadius + 1];
+  disc_half_widths(radius, hw);
+  const double full = disc_tap_count(radius);
+  for (int y = 0; y < size; ++y) {
+    const int dy0 = std::max(-radius, -y);
+    const int dy1 = std::min(radius, size - 1 - y);
+    for (int x = 0; x < size; ++x) {
+      double sum = 0.0;
+      int count = 0;
+      for (int dy = dy0; dy <= dy1; ++dy) {
+        const int h = hw[dy + radius];
+        const int xa = std::max(x - h, 0);
+        const int xb = std::min(x + h + 1, size);
+        const double* p = prefix + static_cast<std::size_t>(y + dy) * stride;
+        sum += p[xb] - p[xa];
+        count += xb - xa;
+      }
+      const double denom = border == FilterBorder::kValidMean ? count : full;
+      out[static_cast<std::size_t>(y) * size + x] = static_cast<float>(sum / denom);
+    }
+  }
+}
+
+float lower_half_mean(float* values, int n) noexcept {
+  if (n <= 0) return 0.0f;
+  const int k = (n + 1) / 2;  // ceil(n / 2)
+  std::nth_element(values, values + (k - 1), values + n);
+  double sum = 0.0;
+  for (int i = 0; i < k; ++i) sum += values[i];
+  return static_cast<float>(sum / k);
+}
+
+namespace {
+long long box_area(const Component& a) noexcept {
+  return static_cast<long long>(std::max(a.x1 - a.x0, 0)) * std::max(a.y1 - a.y0, 0);
+}
+long long box_intersection(const Component& a, const Component& b) noexcept {
+  const int w = std::min(a.x1, b.x1) - std::max(a.x0, b.x0);
+  const int h = std::min(a.y1, b.y1) - std::max(a.y0, b.y0);
+  return w > 0 && h > 0 ? static_cast<long long>(w) * h : 0;
+}
+}  // namespace
+
+float box_iou(const Component& a, const Component& b) noexcept {
+  const long long inter = box_intersection(a, b);
+  const long long uni = box_area(a) + box_area(b) - inter;
+  return uni > 0 ? static_cast<float>(inter) / static_cast<float>(uni) : 0.0f;
+}
+
+float box_intersect_over_min(const Component& a, const Component& b) noexcept {
+  const long long m = std::min(box_area(a), box_area(b));
+  return m > 0 ? static_cast<float>(box_intersection(a, b)) / static_cast<float>(m) : 0.0f;
+}
+
+}  // namespace localize_detail
+
+namespace {
+
+std::string field(const char* name) { return std::string("LocalizeConfig.") + name; }
+
+runtime::Error range_error(const char* name, double v, const char* range) {
+  return runtime::make_error(Status::kInvalidArgument, field(name) + ": expected a value in " +
+                                                           range + ", got " + std::to_string(v));
+}
+
+bool in01(float v) { return std::isfinite(v) && v >= 0.0f && v <= 1.0f; }
+
+}  // namespace
+
+runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int map_size,
+                                                  int max_detections) {
+  if (map_size < 1 || map_size > 4096) {
+    return runtime::make_error(
+        Status::kInvalidArgument,
+        "Localizer: map_size: expected [1, 4096], got " + std::to_string(map_size));
+  }
+  if (max_detections < 1) {
+    return runtime::make_error(
+        Status::kInvalidArgument,
+        "Localizer: max_detections: expected >= 1, got " + std::to_string(max_detections));
+  }
+  if (cfg.table_filter_radius < 0 || cfg.table_filter_radius > 32) {
+    return range_error("table_filter_radius", cfg.table_filter_radius, "[0, 32]");
+  }
+  if (cfg.table_filter_border != FilterBorder::kValidMean &&
+      cfg.table_filter_border != FilterBorder::kZero) {
+    return range_error("table_filter_border", static_cast<int>(cfg.table_filter_border),
+                       "{kValidMean, kZero}");
+  }
+  if (!in01(cfg.table_threshold))
+    return range_error("table_threshold", cfg.table_threshold, "[0, 1]");
+  if (!in01(cfg.anomaly_threshold)) {
+    return range_error("anomaly_threshold", cfg.anomaly_threshold, "[0, 1]");
+  }
+  if (!(std::isfinite(cfg.recon_scale) && cfg.recon_scale > 0.0f)) {
+    return range_error("recon_scale", cfg.recon_scale, "(0, inf)");
+  }
+  for (float w : cfg.recon_channel_weight) {
+    if (!(std::isfinite(w) && w >= 0.0f)) {
+      return range_error("recon_channel_weight", w, "[0, inf)");
+    }
+  }
+  if (!in01(cfg.recon_threshold))
+    return range_error("recon_threshold", cfg.recon_threshold, "[0, 1]");
+  if (cfg.connectivity != 4 && cfg.connectivity != 8) {
+    return range_error("connectivity", cfg.connectivity, "{4, 8}");
+  }
+  if (cfg.min_area < 1) return range_error("min_area", cfg.min_area, "[1, inf)");
+  if (cfg.max_components < 1 || cfg.max_components > 4096) {
+    return range_error("max_components", cfg.max_components, "[1, 4096]");
+  }
+  if (!in01(cfg.merge_iou)) return range_error("merge_iou", cfg.merge_iou, "[0, 1]");
+  if (!in01(cfg.multi_intersect_frac)) {
+    return range_error("multi_intersect_frac", cfg.multi_intersect_frac, "[0, 1]");
+  }
+  if (cfg.multi_intersect_count < 1) {
+    return range_error("multi_intersect_count", cfg.multi_intersect_count, "[1, inf)");
+  }
+  if (!in01(cfg.score_floor)) return range_error("score_floor", cfg.score_floor, "[0, 1]");
+  if (!(std::isfinite(cfg.min_score) && cfg.min_score >= 0.0f)) {
+    return range_error("min_score", cfg.min_score, "[0, inf)");
+  }
+
+  Localizer l;
+  l.cfg_ = cfg;
+  l.size_ = map_size;
+  l.max_det_ = max_detections;
+  const std::size_t n = static_cast<std::size_t>(map_size) * map_size;
+  l.table_prob_.assign(n, 0.0f);
+  l.table_filt_.assign(n, 0.0f);
+  l.anom_prob_.assign(n, 0.0f);
+  l.recon_score_.assign(n, 0.0f);
+  l.prefix_.assign(static_cast<std::size_t>(map_size) * (map_size + 1), 0.0);
+  l.table_mask_.assign(n, 0);
+  l.anom_mask_.assign(n, 0);
+  l.recon_mask_.assign(n, 0);
+  const std::size_t mc = static_cast<std::size_t>(cfg.max_components);
+  for (int t = 0; t < 2; ++t) {
+    l.labels_[t].assign(n, -1);
+    l.comps_[t].assign(mc, Component{});
+    l.best_iou_[t].assign(mc, 0.0f);
+  }
+  l.queue_.assign(n, 0);
+  l.values_.assign(n, 0.0f);
+  if (cfg.use_mask_iou) l.inter_.assign(mc * mc, 0);
+  l.cands_.assign(2 * mc, Cand{});
+  l.drop_.assign(2 * mc, 0);
+  return l;
+}
+
+void Localizer::components(int type, const std::uint8_t* mask, const float* score) noexcept {
+  const int s = size_;
+  std::int32_t* labels = labels_[type].data();
+  std::int32_t* queue = queue_.data();
+  constexpr std::int32_t kUnseen = -1, kVisiting = -2, kRejected = -3;
+  std::fill(labels, labels + static_cast<std::size_t>(s) * s, kUnseen);
+  int& nc = n_comps_[type];
+  nc = 0;
+  static constexpr int kDx[8] = {1, -1, 0, 0, 1, -1, 1, -1};
+  static constexpr int kDy[8] = {0, 0, 1, -1, 1, -1, -1, 1};
+  const int nn = cfg_.connectivity;
+  for (int p0 = 0; p0 < s * s; ++p0) {
+    if (!mask[p0] || labels[p0] != kUnseen) continue;
+    int head = 0, tail = 0;
+    queue[tail++] = p0;
+    labels[p0] = kVisiting;
+    int x0 = s, y0 = s, x1 = -1, y1 = -1;
+    while (head < tail) {
+      const int p = queue[head++];
+      const int px = p % s, py = p / s;
+      x0 = std::min(x0, px), x1 = std::max(x1, px);
+      y0 = std::min(y0, py), y1 = std::max(y1, py);
+      for (int k = 0; k < nn; ++k) {
+        const int qx = px + kDx[k], qy = py + kDy[k];
+        if (qx < 0 || qy < 0 || qx >= s || qy >= s) continue;
+        const int q = qy * s + qx;
+        if (mask[q] && labels[q] == kUnseen) {
+          labels[q] = kVisiting;
+          queue[tail++] = q;
+        }
+      }
+    }
+    const int area = tail;
+    std::int32_t id = kRejected;
+    if (area >= cfg_.min_area) {
+      if (nc < cfg_.max_components) {
+        id = nc++;
+      } else {
+        ++dropped_;
+      }
+    }
+    for (int i = 0; i < area; ++i) labels[queue[i]] = id;
+    if (id < 0) continue;
+    for (int i = 0; i < area; ++i) values_[i] = score[queue[i]];
+    Component& c = comps_[type][id];
+    c.x0 = x0, c.y0 = y0, c.x1 = x1 + 1, c.y1 = y1 + 1;
+    c.area = area;
+    c.score = localize_detail::lower_half_mean(values_.data(), area);
+  }
+}
+
+int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int frame_h,
+                   Box* out) noexcept {
+  if (frame_w <= 0 || frame_h <= 0) return -1;
+  const int s = size_;
+  const std::size_t n = static_cast<std::size_t>(s) * s;
+  const float* rec = mae_out;
+  const float* table_logit = mae_out + 3 * n;
+  const float* anom_logit = mae_out + 4 * n;
+
+  // 1-2: table probability, circular mean filter, threshold.
+  for (std::size_t i = 0; i < n; ++i) table_prob_[i] = 1.0f / (1.0f + std::exp(-table_logit[i]));
+  localize_detail::circular_mean_filter(table_prob_.data(), s, cfg_.table_filter_radius,
+                                        cfg_.table_filter_border, prefix_.data(),
+                                        table_filt_.data());
+  for (std::size_t i = 0; i < n; ++i) table_mask_[i] = table_filt_[i] > cfg_.table_threshold;
+
+  // 3-4: masked anomaly probability and reconstruction error score.
+  const float inv_sr = 1.0f / cfg_.recon_scale;
+  const float* w = cfg_.recon_channel_weight;
+  for (std::size_t i = 0; i < n; ++i) {
+    const bool t = table_mask_[i] != 0;
+    const float pa = t ? 1.0f / (1.0f + std::exp(-anom_logit[i])) : 0.0f;
+    anom_prob_[i] = pa;
+    anom_mask_[i] = pa > cfg_.anomaly_threshold;
+    float sr = 0.0f;
+    if (t) {
+      const float l1 = w[0] * std::fabs(rec[i] - mae_in[i]) +
+                       w[1] * std::fabs(rec[n + i] - mae_in[n + i]) +
+                       w[2] * std::fabs(rec[2 * n + i] - mae_in[2 * n + i]);
+      sr = std::min(l1 * inv_sr, 1.0f);
+    }
+    recon_score_[i] = sr;
+    recon_mask_[i] = sr > cfg_.recon_threshold;
+  }
+
+  // 5-6: components and their lower-half scores.
+  dropped_ = 0;
+  components(0, anom_mask_.data(), anom_prob_.data());
+  components(1, recon_mask_.data(), recon_score_.data());
+  const int na = n_comps_[0], nr = n_comps_[1];
+  const Component* ca = comps_[0].data();
+  const Component* cr = comps_[1].data();
+
+  // Best IoU of every component with the other type (for step 9).
+  const int mc = cfg_.max_components;
+  if (cfg_.use_mask_iou) {
+    for (int a = 0; a < na; ++a)
+      std::fill_n(inter_.data() + static_cast<std::size_t>(a) * mc, nr, 0);
+    const std::int32_t* la = labels_[0].data();
+    const std::int32_t* lr = labels_[1].data();
+    for (std::size_t i = 0; i < n; ++i) {
+      if (la[i] >= 0 && lr[i] >= 0) ++inter_[static_cast<std::size_t>(la[i]) * mc + lr[i]];
+    }
+  }
+  std::fill_n(best_iou_[0].data(), na, 0.0f);
+  std::fill_n(best_iou_[1].data(), nr, 0.0f);
+  for (int a = 0; a < na; ++a) {
+    for (int r = 0; r < nr; ++r) {
+      float iou;
+      if (cfg_.use_mask_iou) {
+        const int in = inter_[static_cast<std::size_t>(a) * mc + r];
+        iou = in > 0 ? static_cast<float>(in) / static_cast<float>(ca[a].area + cr[r].area - in)
+                     : 0.0f;
+      } else {
+        iou = localize_detail::box_iou(ca[a], cr[r]);
+      }
+      best_iou_[0][a] = std::max(best_iou_[0][a], iou);
+      best_iou_[1][r] = std::max(best_iou_[1][r], iou);
+    }
+  }
+
+  // 7: greedy NMS over the union.
+  int nc = 0;
+  for (int a = 0; a < na; ++a) cands_[nc++] = Cand{0, a, ca[a].score, true, false};
+  for (int r = 0; r < nr; ++r) cands_[nc++] = Cand{1, r, cr[r].score, true, false};
+  auto order = [](const Cand& x, const Cand& y) {
+    if (x.score != y.score) return x.score > y.score;
+    if (x.type != y.type) return x.type < y.type;
+    return x.index < y.index;
+  };
+  std::sort(cands_.begin(), cands_.begin() + nc, order);
+  auto comp = [&](const Cand& c) -> const Component& { return comps_[c.type][c.index]; };
+  for (int i = 0; i < nc; ++i) {
+    if (!cands_[i].alive) continue;
+    for (int j = i + 1; j < nc; ++j) {
+      if (!cands_[j].alive) continue;
+      if (localize_detail::box_iou(comp(cands_[i]), comp(cands_[j])) > cfg_.merge_iou) {
+        cands_[j].alive = false;
+        if (cands_[j].type != cands_[i].type) cands_[i].merged = true;
+      }
+    }
+  }
+
+  // 8: multi-intersect filter among the survivors (flags first, then applied).
+  for (int i = 0; i < nc; ++i) {
+    drop_[i] = 0;
+    if (!cands_[i].alive) continue;
+    int hits = 0;
+    for (int j = 0; j < nc; ++j) {
+      if (!cands_[j].alive || cands_[j].type == cands_[i].type) continue;
+      if (localize_detail::box_intersect_over_min(comp(cands_[i]), comp(cands_[j])) >
+          cfg_.multi_intersect_frac) {
+        ++hits;
+      }
+    }
+    drop_[i] = hits >= cfg_.multi_intersect_count;
+  }
+  for (int i = 0; i < nc; ++i) {
+    if (drop_[i]) cands_[i].alive = false;
+  }
+
+  // 9: score adjustment.
+  for (int i = 0; i < nc; ++i) {
+    Cand& c = cands_[i];
+    if (!c.alive) continue;
+    c.score *= std::max(cfg_.score_floor, best_iou_[c.type][c.index]);
+    if (c.score < cfg_.min_score) c.alive = false;
+  }
+  std::sort(cands_.begin(), cands_.begin() + nc, order);
+
+  // 10: map to frame pixels.
+  const float sx = static_cast<float>(frame_w) / static_cast<float>(s);
+  const float sy = static_cast<float>(frame_h) / static_cast<float>(s);
+  const float fw = static_cast<float>(frame_w), fh = static_cast<float>(frame_h);
+  int count = 0;
+  for (int i = 0; i < nc && count < max_det_; ++i) {
+    const Cand& c = cands_[i];
+    if (!c.alive) continue;
+    const Component& k = comp(c);
+    const float bx0 = std::clamp(static_cast<float>(k.x0) * sx, 0.0f, fw);
+    const float bx1 = std::clamp(static_cast<float>(k.x1) * sx, 0.0f, fw);
+    const float by0 = std::clamp(static_cast<float>(k.y0) * sy, 0.0f, fh);
+    const float by1 = std::clamp(static_cast<float>(k.y1) * sy, 0.0f, fh);
+    Box& b = out[count++];
+    b.x = bx0, b.y = by0, b.w = bx1 - bx0, b.h = by1 - by0;
+    b.score = c.score;
+    b.source = c.merged ? BoxSource::kMerged : (c.type == 0 ? BoxSource::kMask : BoxSource::kRecon);
+  }
+  return count;
+}
+
+}  // namespace anomnovic::component
