@@ -195,6 +195,60 @@ Expected<NovicVocab> parse_novic_vocab(const std::string& path, const NovicDecod
   return out;
 }
 
+Expected<NovicDecoderConfig> infer_novic_decoder_config(const SafeTensors& st, int num_heads) {
+  auto shape2 = [&](const std::string& name, std::int64_t* r, std::int64_t* c) -> Result {
+    const TensorInfo* t = st.find(name);
+    if (t == nullptr)
+      return make_error(Status::kNotFound, st.path() + ": tensor '" + name + "' missing");
+    if (t->shape.size() != 2) {
+      return make_error(Status::kShapeMismatch, st.path() + ": tensor '" + name +
+                                                    "': expected rank 2, got rank " +
+                                                    std::to_string(t->shape.size()));
+    }
+    *r = t->shape[0];
+    *c = t->shape[1];
+    return {};
+  };
+  std::int64_t mlp_r = 0, f = 0, v = 0, h = 0, pos_r = 0, pos_c = 0, k = 0, k_c = 0;
+  if (auto r = shape2("embed_mlp.mlp.0.weight", &mlp_r, &f); !r) return r.error();
+  if (auto r = shape2("logits_linear.weight", &v, &h); !r) return r.error();
+  if (auto r = shape2("pos_embedding.embedding.weight", &pos_r, &pos_c); !r) return r.error();
+  if (auto r = shape2("transformer.layers.0.linear1.weight", &k, &k_c); !r) return r.error();
+  int layers = 0;
+  while (st.find("transformer.layers." + std::to_string(layers) + ".linear1.weight") != nullptr) {
+    ++layers;
+  }
+  if (h <= 0 || mlp_r % h != 0 || num_heads < 1 || h % num_heads != 0) {
+    return make_error(Status::kShapeMismatch,
+                      st.path() + ": embed_mlp.mlp.0.weight rows " + std::to_string(mlp_r) +
+                          " must be a multiple of hidden " + std::to_string(h) +
+                          " (logits_linear.weight columns), and hidden of num_heads " +
+                          std::to_string(num_heads));
+  }
+  NovicDecoderConfig c;
+  c.embed_dim = static_cast<int>(f);
+  c.hidden_dim = static_cast<int>(h);
+  c.num_heads = num_heads;
+  c.num_layers = layers;
+  c.feedfwd_dim = static_cast<int>(k);
+  c.prefix_len = static_cast<int>(mlp_r / h);
+  c.vocab_size = static_cast<int>(v);
+  c.token_length = static_cast<int>(pos_r - c.prefix_len + 1);
+  if (c.token_length < 2) {
+    return make_error(
+        Status::kShapeMismatch,
+        st.path() + ": pos_embedding.embedding.weight rows " + std::to_string(pos_r) +
+            " must be at least prefix length + 1 = " + std::to_string(c.prefix_len + 1));
+  }
+  if (auto r = check_tensors(st, novic_decoder_tensor_specs(c)); !r) {
+    // Only the optional causality_mask may be extra.
+    std::vector<TensorSpec> s = novic_decoder_tensor_specs(c);
+    s.push_back({"causality_mask", {c.max_positions(), c.max_positions()}});
+    if (auto r2 = check_tensors(st, s); !r2) return r2.error();
+  }
+  return c;
+}
+
 std::vector<TensorSpec> novic_decoder_tensor_specs(const NovicDecoderConfig& c) {
   const std::int64_t H = c.hidden_dim;
   std::vector<TensorSpec> s;

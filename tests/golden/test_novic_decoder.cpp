@@ -111,6 +111,15 @@ TEST(NovicDecoderGolden, ConfigMatchesCheckpointShapes) {
   EXPECT_EQ(mlp->shape[1], f.cfg.embed_dim);
   EXPECT_EQ(tied->shape[0], f.cfg.vocab_size);
   EXPECT_EQ(pos->shape[0], f.cfg.max_positions());
+  auto inferred = runtime::infer_novic_decoder_config(*f.st, f.cfg.num_heads);
+  ASSERT_TRUE(inferred) << inferred.error().message;
+  EXPECT_EQ(inferred->embed_dim, f.cfg.embed_dim);
+  EXPECT_EQ(inferred->hidden_dim, f.cfg.hidden_dim);
+  EXPECT_EQ(inferred->num_layers, f.cfg.num_layers);
+  EXPECT_EQ(inferred->feedfwd_dim, f.cfg.feedfwd_dim);
+  EXPECT_EQ(inferred->prefix_len, f.cfg.prefix_len);
+  EXPECT_EQ(inferred->vocab_size, f.cfg.vocab_size);
+  EXPECT_EQ(inferred->token_length, f.cfg.token_length);
   EXPECT_EQ(f.vocab.nouns.size(), f.vocab.tokens.size());
   EXPECT_GT(f.vocab.nouns.size(), 0u);
 }

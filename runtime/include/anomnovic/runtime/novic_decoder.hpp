@@ -82,6 +82,11 @@ struct NovicVocab {
 };
 Expected<NovicVocab> parse_novic_vocab(const std::string& path, const NovicDecoderConfig& config);
 
+// Every size read from the checkpoint's tensor shapes (F, H, P, L, K, V, Cmax); the head count
+// is not in any shape and is given. Errors name the tensor (missing, bad rank, sizes that do
+// not divide: embed_mlp rows by H, H by heads; pos rows < P + 1).
+Expected<NovicDecoderConfig> infer_novic_decoder_config(const SafeTensors& st, int num_heads);
+
 // The tensors the checkpoint must hold (upstream state_dict names, models.md §1.3), without the
 // optional `causality_mask` buffer.
 std::vector<TensorSpec> novic_decoder_tensor_specs(const NovicDecoderConfig& config);
