@@ -8,6 +8,7 @@ add_library(anomnovic_runtime STATIC
   src/worker_pool.cpp
   src/graph.cpp
   src/json_config.cpp
+  src/bpe_tokenizer.cpp
   models/mae.cpp
   models/novic_decoder.cpp
 )
@@ -18,3 +19,7 @@ target_link_libraries(anomnovic_runtime PUBLIC anomnovic::kernels Threads::Threa
   PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(anomnovic_runtime PRIVATE ${ANOMNOVIC_WARNINGS})
 set_target_properties(anomnovic_runtime PROPERTIES POSITION_INDEPENDENT_CODE ON)
+# bpe_tokenizer.cpp: zlib (gzip'd merges file) and ICU (NFC, lowercase, letter/number classes).
+find_package(ZLIB REQUIRED)
+find_package(ICU REQUIRED COMPONENTS uc)
+target_link_libraries(anomnovic_runtime PRIVATE ZLIB::ZLIB ICU::uc)

@@ -32,6 +32,11 @@ anomnovic_add_test(test_mae unit
   unit/test_mae_graph.cpp
 )
 target_link_libraries(test_mae PRIVATE anomnovic_alloc_counter)
+anomnovic_add_test(test_bpe_tokenizer golden unit/test_bpe_tokenizer.cpp)
+find_package(ZLIB REQUIRED)
+target_link_libraries(test_bpe_tokenizer PRIVATE nlohmann_json::nlohmann_json ZLIB::ZLIB)
+target_compile_definitions(test_bpe_tokenizer PRIVATE
+  ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures")
 anomnovic_add_test(test_novic_decoder golden golden/test_novic_decoder.cpp)
 target_link_libraries(test_novic_decoder PRIVATE anomnovic_alloc_counter nlohmann_json::nlohmann_json)
 target_compile_definitions(test_novic_decoder PRIVATE
