@@ -19,6 +19,9 @@ using kernels::Activation;
 using kernels::KernelTable;
 
 constexpr float kNegInf = -std::numeric_limits<float>::infinity();
+// Below these multiply-accumulate counts a GEMM / an attention call runs on the calling thread.
+constexpr double kInlineGemmMacs = 1 << 20;
+constexpr double kInlineAttentionMacs = 1 << 18;
 
 std::size_t round_up16(std::size_t n) { return (n + 15) / 16 * 16; }
 int ceil_div(int a, int b) { return (a + b - 1) / b; }
@@ -531,13 +534,19 @@ void NovicDecoder::gemm(const float* a, int lda, const float* packed, float* c, 
   j.p.c = c;
   j.p.ldc = ldc;
   j.p.act = act;
-  const int workers = pool_->size();
+  // Small GEMMs run on the calling thread: a pool hand-off costs more than they do.
+  const bool inline_run = pool_->size() == 1 || static_cast<double>(m) * n * k < kInlineGemmMacs;
+  const int workers = inline_run ? 1 : pool_->size();
   j.tile_m = m <= kGemmMaxTileM ? m : (192 / t.gemm_mr) * t.gemm_mr;
   const int panels = ceil_div(n, t.gemm_nr);
   const int want_n = workers > 1 ? std::min(panels, 2 * workers) : 1;
   j.tile_n = ceil_div(panels, want_n) * t.gemm_nr;
   j.tiles_n = ceil_div(n, j.tile_n);
   const int tiles = ceil_div(m, j.tile_m) * j.tiles_n;
+  if (inline_run) {
+    for (int tile = 0; tile < tiles; ++tile) gemm_tile(&j, tile, 0);
+    return;
+  }
   pool_->run(&gemm_tile, &j, tiles, options_.placement);
 }
 
@@ -577,7 +586,14 @@ void NovicDecoder::run_layers(int n_items, int rows_per_item, int pos0, float* c
                attn_,
                scratch_,
                scratch_stride_};
-    pool_->run(&attn_tile, &aj, n_items * c.num_heads, options_.placement);
+    const int tiles = n_items * c.num_heads;
+    const double work =
+        static_cast<double>(tiles) * rows_per_item * (pos0 + rows_per_item) * c.head_dim();
+    if (pool_->size() == 1 || work < kInlineAttentionMacs) {
+      for (int tile = 0; tile < tiles; ++tile) attn_tile(&aj, tile, 0);
+    } else {
+      pool_->run(&attn_tile, &aj, tiles, options_.placement);
+    }
     gemm(attn_, H, w.out, x_, H, M, H, H, Activation::kNone, x_);
     t.layer_norm(x_, H, h_, H, M, H, w.norm2, nullptr, c.layer_norm_eps);
     gemm(h_, H, w.fc1, ff_, K, M, K, H, Activation::kGelu, nullptr);
