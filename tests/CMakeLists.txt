@@ -37,6 +37,12 @@ find_package(ZLIB REQUIRED)
 target_link_libraries(test_bpe_tokenizer PRIVATE nlohmann_json::nlohmann_json ZLIB::ZLIB)
 target_compile_definitions(test_bpe_tokenizer PRIVATE
   ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures")
+anomnovic_add_test(test_coco_eval unit
+  unit/test_coco_eval.cpp
+)
+target_link_libraries(test_coco_eval PRIVATE anomnovic::component nlohmann_json::nlohmann_json)
+target_compile_definitions(test_coco_eval PRIVATE ANOMNOVIC_EXE="$<TARGET_FILE:anomnovic>")
+add_dependencies(test_coco_eval anomnovic)
 anomnovic_add_test(test_novic_decoder golden golden/test_novic_decoder.cpp)
 target_link_libraries(test_novic_decoder PRIVATE anomnovic_alloc_counter nlohmann_json::nlohmann_json)
 target_compile_definitions(test_novic_decoder PRIVATE

@@ -47,6 +47,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   int exit_code = 0;
   anomnovic::component::add_infer_commands(&app, &exit_code);
+  anomnovic::component::add_eval_command(&app, &exit_code);
   app.add_subcommand("bench", "Benchmarks (runs anomnovic-bench): kernels, mae");
   try {
     app.parse(argc, argv);

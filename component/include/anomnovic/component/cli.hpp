@@ -30,4 +30,7 @@ runtime::Expected<ResolvedRuntime> resolve_runtime(const RuntimeOptions& options
 // `anomnovic infer mae`: registers the subcommand; the callback sets *exit_code.
 void add_infer_commands(CLI::App* app, int* exit_code);
 
+// `anomnovic eval` (COCO bbox AP, see eval_command.hpp): registers the subcommand.
+void add_eval_command(CLI::App* app, int* exit_code);
+
 }  // namespace anomnovic::component
