@@ -1,0 +1,652 @@
+// Tests of anomaly localization (localize.hpp) and crop extraction (crops.hpp) on small hand-made
+// maps and images with known answers, plus PIL-exact resize against the open_clip fixtures.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdint>
+#include <filesystem>
+#include <random>
+#include <vector>
+
+#include "alloc_counter.hpp"
+#include "anomnovic/component/crops.hpp"
+#include "anomnovic/component/image_io.hpp"
+#include "anomnovic/component/localize.hpp"
+#include "anomnovic/runtime/npy.hpp"
+
+namespace anomnovic::component {
+namespace {
+
+namespace fs = std::filesystem;
+namespace ld = localize_detail;
+
+// MAE maps for an S x S grid: table everywhere (logit +10), no anomaly (logit -10), perfect
+// reconstruction (all zeros, input zeros).
+struct Maps {
+  explicit Maps(int s)
+      : size(s), out(5 * static_cast<std::size_t>(s) * s, 0.0f), in(3 * plane(), 0.0f) {
+    fill(3, 0, 0, s, s, 10.0f);
+    fill(4, 0, 0, s, s, -10.0f);
+  }
+  std::size_t plane() const { return static_cast<std::size_t>(size) * size; }
+  float& at(int c, int x, int y) {
+    return out[c * plane() + static_cast<std::size_t>(y) * size + x];
+  }
+  void fill(int c, int x0, int y0, int x1, int y1, float v) {
+    for (int y = y0; y < y1; ++y)
+      for (int x = x0; x < x1; ++x) at(c, x, y) = v;
+  }
+  void anomaly(int x0, int y0, int x1, int y1, float logit = 10.0f) {
+    fill(4, x0, y0, x1, y1, logit);
+  }
+  // Reconstruction error: channel 0 differs from the (zero) input by `err`.
+  void recon(int x0, int y0, int x1, int y1, float err) { fill(0, x0, y0, x1, y1, err); }
+  int size;
+  std::vector<float> out, in;
+};
+
+constexpr float kSig10 = 0.9999546f;  // sigmoid(10)
+
+LocalizeConfig small_config() {
+  LocalizeConfig c;
+  c.min_area = 4;
+  return c;
+}
+
+Localizer make(const LocalizeConfig& cfg, int s, int max_det = 16) {
+  auto l = Localizer::configure(cfg, s, max_det);
+  EXPECT_TRUE(l) << (l ? "" : l.error().message);
+  return std::move(l).value();
+}
+
+// --- building blocks -------------------------------------------------------------------------
+
+TEST(LocalizeFilter, DiscTapCounts) {
+  EXPECT_EQ(ld::disc_tap_count(0), 1);
+  EXPECT_EQ(ld::disc_tap_count(1), 5);
+  EXPECT_EQ(ld::disc_tap_count(4), 49);  // rows of 1, 5, 7, 7, 9, 7, 7, 5, 1 taps
+}
+
+TEST(LocalizeFilter, ImpulseSpreadsOverTheDisc) {
+  const int s = 12;
+  std::vector<float> in(s * s, 0.0f), out(s * s);
+  std::vector<double> prefix(s * (s + 1));
+  in[5 * s + 5] = 1.0f;
+  ld::circular_mean_filter(in.data(), s, 4, FilterBorder::kValidMean, prefix.data(), out.data());
+  for (int y = 0; y < s; ++y) {
+    for (int x = 0; x < s; ++x) {
+      const int d2 = (x - 5) * (x - 5) + (y - 5) * (y - 5);
+      // Pixels whose whole disc lies inside the map divide by 49; all of them here that can see
+      // the impulse are at distance <= 4 from (5,5); border pixels divide by fewer taps.
+      if (d2 > 16) {
+        EXPECT_EQ(out[y * s + x], 0.0f) << x << "," << y;
+      } else if (x >= 4 && y >= 4 && x <= s - 5 && y <= s - 5) {
+        EXPECT_NEAR(out[y * s + x], 1.0f / 49.0f, 1e-7f) << x << "," << y;  // float rounding
+      } else {
+        EXPECT_GT(out[y * s + x], 1.0f / 49.0f) << x << "," << y;
+      }
+    }
+  }
+}
+
+TEST(LocalizeFilter, CornerBorderModes) {
+  const int s = 12;
+  std::vector<float> in(s * s, 0.0f), out(s * s);
+  std::vector<double> prefix(s * (s + 1));
+  in[0] = 1.0f;
+  // From the corner the disc keeps the quarter dx, dy >= 0: rows of 5, 4, 4, 3, 1 = 17 taps.
+  ld::circular_mean_filter(in.data(), s, 4, FilterBorder::kValidMean, prefix.data(), out.data());
+  EXPECT_NEAR(out[0], 1.0f / 17.0f, 1e-7f);
+  ld::circular_mean_filter(in.data(), s, 4, FilterBorder::kZero, prefix.data(), out.data());
+  EXPECT_NEAR(out[0], 1.0f / 49.0f, 1e-7f);
+}
+
+TEST(LocalizeFilter, MatchesBruteForceOnRandomMap) {
+  const int s = 23, r = 4;
+  std::mt19937 rng(7);
+  std::uniform_real_distribution<float> u(0.0f, 1.0f);
+  std::vector<float> in(s * s), out(s * s);
+  std::vector<double> prefix(s * (s + 1));
+  for (auto& v : in) v = u(rng);
+  for (FilterBorder b : {FilterBorder::kValidMean, FilterBorder::kZero}) {
+    ld::circular_mean_filter(in.data(), s, r, b, prefix.data(), out.data());
+    for (int y = 0; y < s; ++y) {
+      for (int x = 0; x < s; ++x) {
+        double sum = 0.0;
+        int n = 0;
+        for (int dy = -r; dy <= r; ++dy) {
+          for (int dx = -r; dx <= r; ++dx) {
+            if (dx * dx + dy * dy > r * r) continue;
+            const int xx = x + dx, yy = y + dy;
+            if (xx < 0 || yy < 0 || xx >= s || yy >= s) continue;
+            sum += in[yy * s + xx];
+            ++n;
+          }
+        }
+        const double ref = b == FilterBorder::kValidMean ? sum / n : sum / 49.0;
+        // Prefix-sum differences in double, then one float rounding.
+        EXPECT_NEAR(out[y * s + x], ref, 1e-6) << x << "," << y;
+      }
+    }
+  }
+}
+
+TEST(LocalizeScore, LowerHalfMeanOfKnownSets) {
+  std::vector<float> odd = {5, 1, 4, 2, 3};  // ceil(5/2) = 3 smallest: 1, 2, 3
+  EXPECT_FLOAT_EQ(ld::lower_half_mean(odd.data(), 5), 2.0f);
+  std::vector<float> even = {4, 1, 3, 2};  // 2 smallest: 1, 2
+  EXPECT_FLOAT_EQ(ld::lower_half_mean(even.data(), 4), 1.5f);
+  std::vector<float> one = {0.7f};
+  EXPECT_FLOAT_EQ(ld::lower_half_mean(one.data(), 1), 0.7f);
+  EXPECT_EQ(ld::lower_half_mean(nullptr, 0), 0.0f);
+  std::vector<float> ties = {0.5f, 0.5f, 0.9f, 0.9f, 0.5f, 0.9f};  // 3 smallest are the 0.5s
+  EXPECT_FLOAT_EQ(ld::lower_half_mean(ties.data(), 6), 0.5f);
+}
+
+TEST(LocalizeScore, BoxIouAndIntersectOverMin) {
+  Component a{0, 0, 4, 20, 80, 0}, b{0, 0, 4, 13, 52, 0};
+  EXPECT_FLOAT_EQ(ld::box_iou(a, b), 0.65f);
+  EXPECT_FLOAT_EQ(ld::box_intersect_over_min(a, b), 1.0f);
+  Component c{10, 10, 12, 12, 4, 0};
+  EXPECT_EQ(ld::box_iou(a, c), 0.0f);
+}
+
+// --- whole pipeline on hand-made maps ----------------------------------------------------------
+
+TEST(Localize, ComponentsFilteredByArea) {
+  Maps m(32);
+  m.anomaly(1, 1, 6, 4);     // 15 px
+  m.anomaly(10, 1, 14, 5);   // 16 px
+  m.anomaly(1, 20, 18, 21);  // 17 px
+  LocalizeConfig cfg;
+  cfg.min_area = 16;
+  Localizer l = make(cfg, 32);
+  Box boxes[16];
+  const int n = l.run(m.out.data(), m.in.data(), 32, 32, boxes);
+  ASSERT_EQ(l.mask_components().size(), 2u);
+  EXPECT_EQ(l.mask_components()[0].area, 16);
+  EXPECT_EQ(l.mask_components()[0].x0, 10);
+  EXPECT_EQ(l.mask_components()[0].x1, 14);
+  EXPECT_EQ(l.mask_components()[0].y1, 5);
+  EXPECT_EQ(l.mask_components()[1].area, 17);
+  EXPECT_EQ(n, 2);
+  EXPECT_TRUE(l.recon_components().empty());
+}
+
+TEST(Localize, ConnectivityFourVersusEight) {
+  Maps m(16);
+  m.anomaly(2, 2, 4, 4);  // 2x2 block
+  m.anomaly(4, 4, 6, 6);  // touching diagonally
+  LocalizeConfig cfg = small_config();
+  cfg.connectivity = 8;
+  Localizer l8 = make(cfg, 16);
+  Box boxes[16];
+  l8.run(m.out.data(), m.in.data(), 16, 16, boxes);
+  ASSERT_EQ(l8.mask_components().size(), 1u);
+  EXPECT_EQ(l8.mask_components()[0].area, 8);
+  cfg.connectivity = 4;
+  Localizer l4 = make(cfg, 16);
+  l4.run(m.out.data(), m.in.data(), 16, 16, boxes);
+  EXPECT_EQ(l4.mask_components().size(), 2u);
+}
+
+TEST(Localize, LowerHalfScoresOfComponents) {
+  Maps m(16);
+  // Mask blob of 16 px: 8 at p = 0.5 (logit 0), 8 at sigmoid(2).
+  m.anomaly(2, 2, 6, 4, 0.0f);
+  m.anomaly(2, 4, 6, 6, 2.0f);
+  // Recon blob of 16 px: 8 at S_r = 0.6, 8 saturated (2.0 / s_r > 1).
+  m.recon(10, 10, 14, 12, 0.6f);
+  m.recon(10, 12, 14, 14, 2.0f);
+  LocalizeConfig cfg = small_config();
+  cfg.anomaly_threshold = 0.3f;
+  cfg.recon_threshold = 0.3f;
+  Localizer l = make(cfg, 16);
+  Box boxes[16];
+  l.run(m.out.data(), m.in.data(), 16, 16, boxes);
+  ASSERT_EQ(l.mask_components().size(), 1u);
+  ASSERT_EQ(l.recon_components().size(), 1u);
+  EXPECT_FLOAT_EQ(l.mask_components()[0].score, 0.5f);
+  EXPECT_FLOAT_EQ(l.recon_components()[0].score, 0.6f);
+  EXPECT_FLOAT_EQ(l.recon_score()[12 * 16 + 10], 1.0f);  // min(2 / 1, 1)
+}
+
+TEST(Localize, ReconChannelWeightsAndScale) {
+  Maps m(16);
+  m.fill(1, 2, 2, 8, 8, -0.3f);  // |G error| = 0.3
+  m.fill(2, 2, 2, 8, 8, 0.5f);   // |B error| = 0.5
+  LocalizeConfig cfg = small_config();
+  cfg.recon_scale = 2.0f;
+  cfg.recon_channel_weight[1] = 2.0f;
+  Localizer l = make(cfg, 16);
+  Box boxes[16];
+  l.run(m.out.data(), m.in.data(), 16, 16, boxes);
+  EXPECT_FLOAT_EQ(l.recon_score()[3 * 16 + 3], (2.0f * 0.3f + 0.5f) / 2.0f);
+  EXPECT_EQ(l.recon_score()[0], 0.0f);
+}
+
+TEST(Localize, TableMaskGatesAnomaliesAndReconError) {
+  Maps m(32);
+  m.fill(3, 16, 0, 32, 32, -10.0f);  // no table for x >= 16
+  m.anomaly(10, 10, 22, 14);
+  m.recon(10, 20, 22, 24, 5.0f);
+  Localizer l = make(small_config(), 32);
+  Box boxes[16];
+  l.run(m.out.data(), m.in.data(), 32, 32, boxes);
+  // Column 15's disc has 29 of 49 taps on the table (0.59 > 0.5), column 16 only 20 (0.41).
+  EXPECT_EQ(l.table_mask()[12 * 32 + 15], 1);
+  EXPECT_EQ(l.table_mask()[12 * 32 + 16], 0);
+  EXPECT_EQ(l.anomaly_prob()[12 * 32 + 18], 0.0f);
+  EXPECT_EQ(l.anomaly_mask()[12 * 32 + 18], 0);
+  EXPECT_EQ(l.recon_score()[22 * 32 + 18], 0.0f);
+  ASSERT_EQ(l.mask_components().size(), 1u);
+  EXPECT_EQ(l.mask_components()[0].x0, 10);
+  EXPECT_EQ(l.mask_components()[0].x1, 16);
+  ASSERT_EQ(l.recon_components().size(), 1u);
+  EXPECT_EQ(l.recon_components()[0].x1, 16);
+}
+
+TEST(Localize, DedupeStrictlyAboveMergeIou) {
+  // Mask box 4x13 inside recon box 4x20: IoU = 52 / 80 = 0.65 exactly (not > 0.65): both kept.
+  Box boxes[16];
+  {
+    Maps m(32);
+    m.recon(4, 4, 8, 24, 0.8f);
+    m.anomaly(4, 4, 8, 17);
+    Localizer l = make(small_config(), 32);
+    ASSERT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 2);
+    EXPECT_EQ(boxes[0].source, BoxSource::kMask);
+    EXPECT_EQ(boxes[1].source, BoxSource::kRecon);
+    EXPECT_NEAR(boxes[0].score, kSig10 * 0.65f, 1e-6f);  // adjusted by best IoU 0.65 > floor
+    EXPECT_NEAR(boxes[1].score, 0.8f * 0.65f, 1e-6f);
+  }
+  {
+    // 4x14 inside 4x20: IoU 0.7 > 0.65: only the higher-scoring mask box survives, as kMerged.
+    Maps m(32);
+    m.recon(4, 4, 8, 24, 0.8f);
+    m.anomaly(4, 4, 8, 18);
+    Localizer l = make(small_config(), 32);
+    ASSERT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 1);
+    EXPECT_EQ(boxes[0].source, BoxSource::kMerged);
+    EXPECT_NEAR(boxes[0].score, kSig10 * 0.7f, 1e-6f);
+    EXPECT_FLOAT_EQ(boxes[0].h, 14.0f);  // the mask box, not the union
+  }
+  {
+    // Same, but the recon box scores higher: the recon box is the one kept.
+    Maps m(32);
+    m.recon(4, 4, 8, 24, 5.0f);    // S_r = 1
+    m.anomaly(4, 4, 8, 18, 0.5f);  // p = 0.62
+    Localizer l = make(small_config(), 32);
+    ASSERT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 1);
+    EXPECT_EQ(boxes[0].source, BoxSource::kMerged);
+    EXPECT_FLOAT_EQ(boxes[0].h, 20.0f);
+    EXPECT_NEAR(boxes[0].score, 1.0f * 0.7f, 1e-6f);
+  }
+}
+
+TEST(Localize, DropsBoxIntersectingSeveralOfTheOtherType) {
+  Maps m(32);
+  m.anomaly(2, 10, 30, 20);      // one fused mask blob
+  m.recon(4, 12, 10, 18, 0.9f);  // two separated recon blobs inside it
+  m.recon(20, 12, 26, 18, 0.9f);
+  Box boxes[16];
+  {
+    Localizer l = make(small_config(), 32);  // multi_intersect_count = 2
+    ASSERT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 2);
+    EXPECT_EQ(boxes[0].source, BoxSource::kRecon);
+    EXPECT_EQ(boxes[1].source, BoxSource::kRecon);
+    EXPECT_FLOAT_EQ(boxes[0].x, 4.0f);  // equal scores: raster order
+    EXPECT_FLOAT_EQ(boxes[1].x, 20.0f);
+  }
+  {
+    LocalizeConfig cfg = small_config();
+    cfg.multi_intersect_count = 3;
+    Localizer l = make(cfg, 32);
+    ASSERT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 3);
+    EXPECT_EQ(boxes[0].source, BoxSource::kMask);
+  }
+  {
+    LocalizeConfig cfg = small_config();
+    cfg.multi_intersect_frac = 1.0f;  // intersection / min area is 1, not > 1
+    Localizer l = make(cfg, 32);
+    EXPECT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 3);
+  }
+}
+
+TEST(Localize, ScoreFloorForSingleSourceAnomalies) {
+  Maps m(32);
+  m.anomaly(2, 2, 8, 8);
+  Box boxes[16];
+  for (float floor : {0.0f, 0.3f, 1.0f}) {
+    LocalizeConfig cfg = small_config();
+    cfg.score_floor = floor;
+    Localizer l = make(cfg, 32);
+    ASSERT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 1);
+    EXPECT_NEAR(boxes[0].score, kSig10 * floor, 1e-6f) << floor;
+  }
+  LocalizeConfig cfg = small_config();
+  cfg.score_floor = 0.3f;
+  cfg.min_score = 0.31f;  // 0.3 * sigmoid(10) < 0.31: dropped
+  Localizer l = make(cfg, 32);
+  EXPECT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 0);
+}
+
+TEST(Localize, ScoreAdjustmentByMaskIou) {
+  // Mask: a full 10x10 block; recon: its 1-px frame (36 px), same box (box IoU 1, mask IoU 0.36).
+  Maps m(32);
+  m.anomaly(2, 2, 12, 12);
+  m.recon(2, 2, 12, 12, 0.9f);
+  m.recon(3, 3, 11, 11, 0.0f);
+  LocalizeConfig cfg = small_config();
+  cfg.merge_iou = 1.0f;  // IoU never exceeds 1: no dedupe
+  Box boxes[16];
+  {
+    Localizer l = make(cfg, 32);
+    ASSERT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 2);
+    EXPECT_NEAR(boxes[0].score, kSig10 * 1.0f, 1e-6f);
+    EXPECT_NEAR(boxes[1].score, 0.9f * 1.0f, 1e-6f);
+  }
+  {
+    cfg.use_mask_iou = true;
+    Localizer l = make(cfg, 32);
+    ASSERT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 2);
+    EXPECT_NEAR(boxes[0].score, kSig10 * 0.5f, 1e-6f);  // 0.36 < floor 0.5
+    cfg.score_floor = 0.1f;
+    Localizer l2 = make(cfg, 32);
+    ASSERT_EQ(l2.run(m.out.data(), m.in.data(), 32, 32, boxes), 2);
+    EXPECT_NEAR(boxes[0].score, kSig10 * 0.36f, 1e-6f);
+    EXPECT_NEAR(boxes[1].score, 0.9f * 0.36f, 1e-6f);
+  }
+}
+
+TEST(Localize, MapsBoxesToNonSquareFrames) {
+  Maps m(32);
+  m.anomaly(4, 8, 12, 16);
+  m.anomaly(24, 26, 32, 32, 2.0f);  // touches the right and bottom edges, lower score
+  Localizer l = make(small_config(), 32);
+  Box boxes[16];
+  ASSERT_EQ(l.run(m.out.data(), m.in.data(), 1920, 1440, boxes), 2);
+  // x scale 1920 / 32 = 60, y scale 1440 / 32 = 45 (squash resize).
+  EXPECT_FLOAT_EQ(boxes[0].x, 240.0f);
+  EXPECT_FLOAT_EQ(boxes[0].w, 480.0f);
+  EXPECT_FLOAT_EQ(boxes[0].y, 360.0f);
+  EXPECT_FLOAT_EQ(boxes[0].h, 360.0f);
+  EXPECT_FLOAT_EQ(boxes[1].x + boxes[1].w, 1920.0f);
+  EXPECT_FLOAT_EQ(boxes[1].y + boxes[1].h, 1440.0f);
+  ASSERT_EQ(l.run(m.out.data(), m.in.data(), 640, 480, boxes), 2);
+  EXPECT_FLOAT_EQ(boxes[0].x, 80.0f);
+  EXPECT_FLOAT_EQ(boxes[0].w, 160.0f);
+  EXPECT_FLOAT_EQ(boxes[0].y, 120.0f);
+  EXPECT_FLOAT_EQ(boxes[0].h, 120.0f);
+  EXPECT_FLOAT_EQ(boxes[1].x, 480.0f);
+  EXPECT_FLOAT_EQ(boxes[1].h, 90.0f);
+  EXPECT_EQ(l.run(m.out.data(), m.in.data(), 0, 480, boxes), -1);
+}
+
+TEST(Localize, SortsByScoreAndCapsDetections) {
+  Maps m(32);
+  m.anomaly(1, 1, 5, 5, 1.0f);
+  m.anomaly(10, 1, 14, 5, 3.0f);
+  m.anomaly(20, 1, 24, 5, 2.0f);
+  Localizer l = make(small_config(), 32, 2);
+  Box boxes[2];
+  ASSERT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 2);
+  EXPECT_FLOAT_EQ(boxes[0].x, 10.0f);
+  EXPECT_FLOAT_EQ(boxes[1].x, 20.0f);
+  EXPECT_GT(boxes[0].score, boxes[1].score);
+}
+
+TEST(Localize, ComponentCapIsCounted) {
+  Maps m(32);
+  for (int i = 0; i < 5; ++i) m.anomaly(1 + 6 * i, 1, 4 + 6 * i, 4);  // 5 blobs of 9 px
+  LocalizeConfig cfg = small_config();
+  cfg.max_components = 3;
+  Localizer l = make(cfg, 32);
+  Box boxes[16];
+  EXPECT_EQ(l.run(m.out.data(), m.in.data(), 32, 32, boxes), 3);
+  EXPECT_EQ(l.dropped_components(), 2);
+}
+
+TEST(Localize, ConfigErrorsNameTheField) {
+  LocalizeConfig cfg;
+  cfg.connectivity = 6;
+  auto l = Localizer::configure(cfg, 224, 8);
+  ASSERT_FALSE(l);
+  EXPECT_NE(l.error().message.find("LocalizeConfig.connectivity"), std::string::npos);
+  EXPECT_NE(l.error().message.find("6"), std::string::npos);
+  cfg = LocalizeConfig{};
+  cfg.table_threshold = 1.5f;
+  auto l2 = Localizer::configure(cfg, 224, 8);
+  ASSERT_FALSE(l2);
+  EXPECT_NE(l2.error().message.find("table_threshold"), std::string::npos);
+  EXPECT_FALSE(Localizer::configure(LocalizeConfig{}, 0, 8));
+  EXPECT_FALSE(Localizer::configure(LocalizeConfig{}, 224, 0));
+}
+
+TEST(Localize, NoHeapAllocationPerFrame) {
+  const int s = 224;
+  std::mt19937 rng(11);
+  std::uniform_real_distribution<float> noise(-0.2f, 0.2f);
+  std::vector<Maps> frames;
+  for (int f = 0; f < 4; ++f) {
+    Maps m(s);
+    for (auto& v : m.out) v += noise(rng);
+    for (int k = 0; k < 6; ++k) {
+      const int x = 10 + 35 * k, y = 20 + 30 * f;
+      m.anomaly(x, y, x + 12 + f, y + 20);
+      m.recon(x + 2, y + 3, x + 16, y + 18, 1.5f);
+    }
+    frames.push_back(std::move(m));
+  }
+  LocalizeConfig cfg;
+  cfg.use_mask_iou = true;  // exercises the intersection matrix too
+  Localizer l = make(cfg, s, 32);
+  Box boxes[32];
+  int total = 0;
+  testing::AllocCounter counter;
+  for (int i = 0; i < 40; ++i) {
+    const Maps& m = frames[i % frames.size()];
+    total += l.run(m.out.data(), m.in.data(), 1920, 1440, boxes);
+  }
+  EXPECT_EQ(counter.allocations(), 0u);
+  EXPECT_GT(total, 40);  // every frame found boxes
+}
+
+// --- crops --------------------------------------------------------------------------------------
+
+CropConfig crop_config(CropBorder border, float dilation = 1.2f, bool square = true) {
+  CropConfig c;
+  c.border = border;
+  c.dilation = dilation;
+  c.square = square;
+  return c;
+}
+
+TEST(CropRect, CentredDilatedSquare) {
+  const Box b{100, 50, 40, 20, 1.0f, BoxSource::kMask};
+  const CropRect r = crop_rect(b, 640, 480, crop_config(CropBorder::kPadMean));
+  // side = 1.2 * max(40, 20) = 48 around the centre (120, 60).
+  EXPECT_EQ(r.x0, 96);
+  EXPECT_EQ(r.x1, 144);
+  EXPECT_EQ(r.y0, 36);
+  EXPECT_EQ(r.y1, 84);
+}
+
+TEST(CropRect, DilationWithoutSquarePadding) {
+  const Box b{100, 50, 40, 20, 1.0f, BoxSource::kMask};
+  const CropRect r = crop_rect(b, 640, 480, crop_config(CropBorder::kPadMean, 1.5f, false));
+  EXPECT_EQ(r.x0, 90);  // 60 wide around 120
+  EXPECT_EQ(r.x1, 150);
+  EXPECT_EQ(r.y0, 45);  // 30 high around 60
+  EXPECT_EQ(r.y1, 75);
+}
+
+TEST(CropRect, BorderPolicies) {
+  const Box corner{0, 0, 40, 40, 1.0f, BoxSource::kMask};  // side 60 around (20, 20)
+  CropRect r = crop_rect(corner, 640, 480, crop_config(CropBorder::kPadMean, 1.5f));
+  EXPECT_EQ(r.x0, -10);
+  EXPECT_EQ(r.y1, 50);
+  r = crop_rect(corner, 640, 480, crop_config(CropBorder::kShift, 1.5f));
+  EXPECT_EQ(r.x0, 0);
+  EXPECT_EQ(r.x1, 60);
+  EXPECT_EQ(r.y0, 0);
+  EXPECT_EQ(r.y1, 60);
+  r = crop_rect(corner, 640, 480, crop_config(CropBorder::kClip, 1.5f));
+  EXPECT_EQ(r.x0, 0);
+  EXPECT_EQ(r.x1, 50);
+  EXPECT_EQ(r.y1, 50);
+  // A box larger than the frame after dilation: kShift clips the axes where it cannot fit.
+  const Box full{0, 0, 640, 480, 1.0f, BoxSource::kMask};
+  r = crop_rect(full, 640, 480, crop_config(CropBorder::kShift));
+  EXPECT_EQ(r.x0, 0);
+  EXPECT_EQ(r.x1, 640);
+  EXPECT_EQ(r.y1, 480);
+  // A box partly outside the frame is clipped to it first.
+  const Box out{600, 440, 100, 100, 1.0f, BoxSource::kMask};  // -> 40 x 40 at (600, 440)
+  r = crop_rect(out, 640, 480, crop_config(CropBorder::kPadMean, 1.0f));
+  EXPECT_EQ(r.x0, 600);
+  EXPECT_EQ(r.x1, 640);
+  EXPECT_EQ(r.y0, 440);
+}
+
+// Frame with R = 2x, G = 2y, B = 77 (128 x 128).
+std::vector<std::uint8_t> gradient(int w, int h) {
+  std::vector<std::uint8_t> img(static_cast<std::size_t>(w) * h * 3);
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < w; ++x) {
+      std::uint8_t* p = &img[(static_cast<std::size_t>(y) * w + x) * 3];
+      p[0] = static_cast<std::uint8_t>(2 * x);
+      p[1] = static_cast<std::uint8_t>(2 * y);
+      p[2] = 77;
+    }
+  }
+  return img;
+}
+
+TEST(Cropper, GradientValuesMatchDirectComputation) {
+  const int w = 128, h = 128, sc = 28;
+  const auto img = gradient(w, h);
+  const CropConfig cfg = crop_config(CropBorder::kClip, 1.0f);
+  auto cr = Cropper::configure(cfg, 2, sc);
+  ASSERT_TRUE(cr) << cr.error().message;
+  // Crop [16, 72)^2: 56 -> 28 is an exact 2x shrink, so every output sample centre sits on a
+  // half-integer source position 16 + 2 xx + 0.5 and the symmetric (normalised) cubic weights
+  // reproduce the linear ramp: R = 2 (16 + 2 xx + 0.5) = 33 + 4 xx.
+  const Box b{16, 16, 56, 56, 1.0f, BoxSource::kMask};
+  std::vector<float> batch(2 * 3 * sc * sc, -99.0f);
+  ASSERT_EQ(cr->run(img.data(), w, h, &b, 1, batch.data()), 1);
+  const std::size_t plane = sc * sc;
+  // One uint8 step of the 22-bit fixed-point arithmetic in normalised units, per channel.
+  for (int yy = 2; yy < sc - 2; ++yy) {  // away from the crop edges, where taps are cut
+    for (int xx = 2; xx < sc - 2; ++xx) {
+      const float ref[3] = {33.0f + 4 * xx, 33.0f + 4 * yy, 77.0f};
+      for (int c = 0; c < 3; ++c) {
+        const float want = (ref[c] / 255.0f - cfg.mean[c]) / cfg.std[c];
+        EXPECT_NEAR(batch[c * plane + yy * sc + xx], want, 1.01f / 255.0f / cfg.std[c])
+            << c << " " << xx << "," << yy;
+      }
+    }
+  }
+  // The constant channel is exact everywhere (weights sum to 1 up to fixed-point rounding).
+  for (std::size_t i = 0; i < plane; ++i) {
+    EXPECT_FLOAT_EQ(batch[2 * plane + i], (77.0f / 255.0f - cfg.mean[2]) / cfg.std[2]);
+  }
+  // Nothing written past the one crop.
+  EXPECT_EQ(batch[3 * plane], -99.0f);
+}
+
+TEST(Cropper, PadsOutsideTheFrameWithTheMeanColour) {
+  const int w = 64, h = 48, sc = 16;
+  std::vector<std::uint8_t> black(static_cast<std::size_t>(w) * h * 3, 0);
+  const CropConfig cfg = crop_config(CropBorder::kPadMean, 2.0f);
+  auto cr = Cropper::configure(cfg, 1, sc);
+  ASSERT_TRUE(cr);
+  const Box b{0, 0, 16, 16, 1.0f, BoxSource::kMask};  // crop [-8, 24)^2, half outside
+  std::vector<float> batch(3 * sc * sc);
+  ASSERT_EQ(cr->run(black.data(), w, h, &b, 1, batch.data()), 1);
+  for (int c = 0; c < 3; ++c) {
+    const float pad = std::round(255.0f * cfg.mean[c]);
+    // Top-left output pixel: its taps are all outside the frame -> the pad colour.
+    EXPECT_FLOAT_EQ(batch[c * sc * sc], (pad / 255.0f - cfg.mean[c]) / cfg.std[c]);
+    EXPECT_NEAR(batch[c * sc * sc], 0.0f, 0.01f);  // the mean colour normalises to ~0
+    // Bottom-right output pixel: inside the black frame.
+    EXPECT_FLOAT_EQ(batch[c * sc * sc + sc * sc - 1], (0.0f - cfg.mean[c]) / cfg.std[c]);
+  }
+}
+
+TEST(Cropper, BatchCapAndInvalidFrames) {
+  const int w = 32, h = 32, sc = 8;
+  const auto img = gradient(w, h);
+  CropConfig cfg = crop_config(CropBorder::kShift);
+  cfg.max_frame_width = 64;
+  cfg.max_frame_height = 64;
+  auto cr = Cropper::configure(cfg, 2, sc);
+  ASSERT_TRUE(cr);
+  Box boxes[3] = {{1, 1, 8, 8, 1, BoxSource::kMask},
+                  {10, 10, 8, 8, 1, BoxSource::kMask},
+                  {20, 20, 8, 8, 1, BoxSource::kMask}};
+  std::vector<float> batch(2 * 3 * sc * sc);
+  EXPECT_EQ(cr->run(img.data(), w, h, boxes, 3, batch.data()), 2);
+  EXPECT_EQ(cr->run(img.data(), 65, h, boxes, 3, batch.data()), -1);
+  EXPECT_EQ(cr->run(img.data(), 0, h, boxes, 3, batch.data()), -1);
+  EXPECT_EQ(cr->run(img.data(), w, h, boxes, 0, batch.data()), 0);
+  cfg.dilation = 0.0f;
+  auto bad = Cropper::configure(cfg, 2, sc);
+  ASSERT_FALSE(bad);
+  EXPECT_NE(bad.error().message.find("CropConfig.dilation"), std::string::npos);
+}
+
+TEST(Cropper, NoHeapAllocationPerFrame) {
+  const int w = 1920, h = 1440, sc = 64;
+  std::vector<std::uint8_t> img(static_cast<std::size_t>(w) * h * 3);
+  std::mt19937 rng(5);
+  for (auto& v : img) v = static_cast<std::uint8_t>(rng());
+  auto cr = Cropper::configure(CropConfig{}, 4, sc);
+  ASSERT_TRUE(cr);
+  // Worst cases included: the whole frame (crop side 1.2 * 1920, padded) and a corner box.
+  Box boxes[4] = {{0, 0, 1920, 1440, 1, BoxSource::kMask},
+                  {1900, 1400, 20, 40, 1, BoxSource::kRecon},
+                  {500, 300, 200, 120, 1, BoxSource::kMerged},
+                  {10, 700, 3, 3, 1, BoxSource::kMask}};
+  std::vector<float> batch(4 * 3 * sc * sc);
+  int total = 0;
+  testing::AllocCounter counter;
+  for (int i = 0; i < 5; ++i) total += cr->run(img.data(), w, h, boxes, 4, batch.data());
+  EXPECT_EQ(counter.allocations(), 0u);
+  EXPECT_EQ(total, 20);
+}
+
+// PIL-exact bicubic squash against open_clip's Resize((64, 64)) on three non-square PNGs.
+TEST(Cropper, MatchesPilBicubicSquashFixtures) {
+  const fs::path dir = fs::path(ANOMNOVIC_FIXTURES_DIR) / "clip-vit" / "preprocess";
+  if (!fs::exists(dir)) GTEST_SKIP() << "fixtures not found under " << dir.string();
+  const struct {
+    const char* png;
+    const char* npy;
+  } cases[] = {{"raw0_93x71.png", "raw0_squash64.npy"},
+               {"raw1_40x130.png", "raw1_squash64.npy"},
+               {"raw2_30x20.png", "raw2_squash64.npy"}};
+  for (const auto& c : cases) {
+    auto img = read_rgb((dir / c.png).string());
+    ASSERT_TRUE(img) << img.error().message;
+    auto ref = runtime::read_npy_f32((dir / c.npy).string());
+    ASSERT_TRUE(ref) << ref.error().message;
+    ASSERT_EQ(ref->data.size(), 3u * 64 * 64);
+    CropConfig cfg = crop_config(CropBorder::kClip, 1.0f, false);  // the whole image, squashed
+    auto cr = Cropper::configure(cfg, 1, 64);
+    ASSERT_TRUE(cr);
+    const Box b{
+        0, 0, static_cast<float>(img->width), static_cast<float>(img->height), 1, BoxSource::kMask};
+    std::vector<float> out(3 * 64 * 64);
+    ASSERT_EQ(cr->run(img->pixels.data(), img->width, img->height, &b, 1, out.data()), 1);
+    float max_diff = 0.0f;
+    for (std::size_t i = 0; i < out.size(); ++i) {
+      max_diff = std::max(max_diff, std::fabs(out[i] - ref->data[i]));
+    }
+    // Same fixed-point algorithm and float32 normalisation: exact up to float op order.
+    EXPECT_LE(max_diff, 1e-6f) << c.png;
+  }
+}
+
+}  // namespace
+}  // namespace anomnovic::component
