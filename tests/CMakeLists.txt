@@ -48,16 +48,16 @@ target_link_libraries(test_novic_decoder PRIVATE anomnovic_alloc_counter nlohman
 target_compile_definitions(test_novic_decoder PRIVATE
   ANOMNOVIC_NOVIC_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/novic-decoder")
 
-anomnovic_add_test(test_localize unit unit/test_localize.cpp)
-target_link_libraries(test_localize PRIVATE anomnovic::component anomnovic_alloc_counter)
-target_compile_definitions(test_localize PRIVATE
-  ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures")
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 anomnovic_add_test(test_cli unit unit/test_cli_infer.cpp)
 target_link_libraries(test_cli PRIVATE anomnovic::component ${OpenCV_LIBS})
 target_include_directories(test_cli SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_compile_definitions(test_cli PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
 add_dependencies(test_cli anomnovic)
+anomnovic_add_test(test_localize unit unit/test_localize.cpp)
+target_link_libraries(test_localize PRIVATE anomnovic::component anomnovic_alloc_counter)
+target_compile_definitions(test_localize PRIVATE
+  ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures")
 
 if(ANOMNOVIC_WITH_TORCH)
   # libtorch reference of the MAE (golden test and the bench's libtorch baseline link it).
