@@ -66,6 +66,7 @@ nlohmann::json summary_json(const Summary& s) {
 
 // Node names look like "blocks.3.attn.qkv": group by the last part's kind.
 std::string node_kind(const std::string& name) {
+  if (name.find(".pack_a") != std::string::npos) return "gemm A packing";
   if (name.find("attn.qkv") != std::string::npos) return "gemm qkv";
   if (name.find("attn.proj") != std::string::npos) return "gemm proj";
   if (name.find("mlp.fc1") != std::string::npos) return "gemm fc1+gelu";

@@ -17,6 +17,7 @@ endfunction()
 
 anomnovic_add_test(test_kernels kernel
   kernels/test_gemm.cpp
+  kernels/test_gemm_packed_a.cpp
   kernels/test_ops.cpp
   kernels/test_attention.cpp
 )

@@ -26,6 +26,8 @@ ANOMNOVIC_ATTENTION_THUNKS(avx512)
     t.gemm_pack_nt = ns::gemm_pack_nt;                   \
     t.gemm_pack_nn = ns::gemm_pack_nn;                   \
     t.gemm_scratch_floats = ns::gemm_scratch_floats;     \
+    t.gemm_packed_a_floats = ns::gemm_packed_a_floats;   \
+    t.gemm_pack_a = ns::gemm_pack_a;                     \
     t.gemm = ns::gemm;                                   \
     t.layer_norm = ns::layer_norm;                       \
     t.softmax_rows = ns::softmax_rows;                   \

@@ -220,10 +220,32 @@ std::size_t gemm_scratch_floats(int tile_m, int k) {
   return a_floats + rows * kNc;
 }
 
+// Packed A (all rows, all K): K block kb (columns pc = kb * kKc ..) starts at
+// round_up(m, kMr) * pc; inside it, row block b is [kc][kMr] at b * kMr * kc (kc = that block's
+// width), exactly what gemm() packs per call into scratch.
+std::size_t gemm_packed_a_floats(int m, int k) {
+  return static_cast<std::size_t>(round_up(std::max(m, 1), kMr)) * static_cast<std::size_t>(k);
+}
+
+void gemm_pack_a(const float* a, std::ptrdiff_t lda, int m, int k, int block0, int block1,
+                 float* packed) {
+  const std::ptrdiff_t rows_padded = round_up(std::max(m, 1), kMr);
+  for (int pc = 0; pc < k; pc += kKc) {
+    const int kc = std::min(kKc, k - pc);
+    for (int b = block0; b < block1; ++b) {
+      const int r0 = b * kMr;
+      pack_a_block(a + r0 * lda + pc, lda, std::min(kMr, m - r0), kc,
+                   packed + rows_padded * pc + static_cast<std::ptrdiff_t>(b) * kMr * kc);
+    }
+  }
+}
+
 void gemm(const GemmParams& p, int m0, int m1, int n0, int n1, float* scratch) {
   assert(0 <= m0 && m0 <= m1 && m1 <= p.m && 0 <= n0 && n0 <= n1 && n1 <= p.n);
   assert(n0 % kNr == 0 && (n1 % kNr == 0 || n1 == p.n));
-  assert(p.lda >= p.k && p.ldc >= p.n && (p.residual == nullptr || p.ldr >= p.n));
+  assert((p.packed_a != nullptr || p.lda >= p.k) && p.ldc >= p.n &&
+         (p.residual == nullptr || p.ldr >= p.n));
+  assert(p.packed_a == nullptr || m0 % kMr == 0);
   assert(reinterpret_cast<std::uintptr_t>(scratch) % 64 == 0);
   const int rows = m1 - m0;
   if (rows <= 0 || n1 <= n0) return;
@@ -241,10 +263,17 @@ void gemm(const GemmParams& p, int m0, int m1, int n0, int n1, float* scratch) {
       const int kc = std::min(kKc, k - pc);
       const bool first = pc == 0;
       const bool last = pc + kKc >= k;
-      for (int b = 0; b < blocks; ++b) {
-        const int r0 = m0 + b * kMr;
-        pack_a_block(p.a + r0 * p.lda + pc, p.lda, std::min(kMr, m1 - r0), kc,
-                     packed_a + static_cast<std::ptrdiff_t>(b) * kMr * kc);
+      // This K block's A row blocks: pre-packed by the caller, or packed here.
+      const float* a_blocks = packed_a;
+      if (p.packed_a != nullptr) {
+        a_blocks = p.packed_a + static_cast<std::ptrdiff_t>(round_up(p.m, kMr)) * pc +
+                   static_cast<std::ptrdiff_t>(m0 / kMr) * kMr * kc;
+      } else {
+        for (int b = 0; b < blocks; ++b) {
+          const int r0 = m0 + b * kMr;
+          pack_a_block(p.a + r0 * p.lda + pc, p.lda, std::min(kMr, m1 - r0), kc,
+                       packed_a + static_cast<std::ptrdiff_t>(b) * kMr * kc);
+        }
       }
       for (int jr = jc; jr < jc_end; jr += kNr) {
         const float* bp = p.packed_b + static_cast<std::ptrdiff_t>(jr / kNr) * k * kNr +
@@ -260,7 +289,7 @@ void gemm(const GemmParams& p, int m0, int m1, int n0, int n1, float* scratch) {
         for (int b = 0; b < blocks; ++b) {
           const int r = std::min(kMr, rows - b * kMr);
           e.row = m0 + b * kMr;
-          const float* ap = packed_a + static_cast<std::ptrdiff_t>(b) * kMr * kc;
+          const float* ap = a_blocks + static_cast<std::ptrdiff_t>(b) * kMr * kc;
           kMicroKernels[r](ap, bp, b_next, kc, part_panel + b * kMr * kNr, first, last, e);
         }
       }

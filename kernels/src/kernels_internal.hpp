@@ -15,6 +15,9 @@
   void gemm_pack_nt(const float* w, int n, int k, std::ptrdiff_t ldw, float* packed);         \
   void gemm_pack_nn(const float* b, int k, int n, std::ptrdiff_t ldb, float* packed);         \
   std::size_t gemm_scratch_floats(int tile_m, int k);                                         \
+  std::size_t gemm_packed_a_floats(int m, int k);                                             \
+  void gemm_pack_a(const float* a, std::ptrdiff_t lda, int m, int k, int block0, int block1,  \
+                   float* packed);                                                            \
   void gemm(const GemmParams& p, int m0, int m1, int n0, int n1, float* scratch);             \
   void layer_norm(const float* x, std::ptrdiff_t ldx, float* y, std::ptrdiff_t ldy, int rows, \
                   int cols, const float* gamma, const float* beta, float eps);                \

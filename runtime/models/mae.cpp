@@ -120,11 +120,21 @@ struct Builder {
   float eps;
   int tokens;
   int max_batch;
+  float* packed_a;  // shared A-pack buffer, sized for the largest token GEMM
 
   void gemm(const std::string& name, const float* a, int lda, const float* w, const float* bias,
             float* c, int ldc, int n, int k, Activation act, const float* residual) {
+    auto pack = std::make_unique<PackANode>();
+    pack->table = &t;
+    pack->a = a;
+    pack->lda = lda;
+    pack->rows_per_item = tokens;
+    pack->k = k;
+    pack->packed = packed_a;
+    g.add_node(name + ".pack_a", std::move(pack));
     auto node = std::make_unique<GemmNode>();
     node->table = &t;
+    node->p.packed_a = packed_a;
     node->p.m = tokens;
     node->p.n = n;
     node->p.k = k;
@@ -455,6 +465,11 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   const std::size_t a_pred = plan.add<float>(static_cast<std::size_t>(B) * P * pred_n);
   const std::size_t a_out = plan.add<float>(B * m->output_floats_per_item());
   const std::size_t a_scratch = plan.add<float>(scratch_stride * pool.size());
+  std::size_t packed_a_floats = 0;
+  for (int k : {d, dd, c.enc_mlp(), c.dec_mlp()}) {
+    packed_a_floats = std::max(packed_a_floats, t.gemm_packed_a_floats(B * T, k));
+  }
+  const std::size_t a_packed_a = plan.add<float>(packed_a_floats);
   if (auto r = m->arena_.reserve(plan, options.arena_limit_bytes); !r) return r.error();
   Arena& A = m->arena_;
   m->input_ = A.at<float>(a_in);
@@ -462,7 +477,7 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
 
   Graph& g = m->graph_;
   Builder b{t, g, A.at<float>(a_scratch), scratch_stride, static_cast<float>(c.layer_norm_eps),
-            T, B};
+            T, B, A.at<float>(a_packed_a)};
 
   // patch embedding
   auto pf = std::make_unique<PatchifyNode>();

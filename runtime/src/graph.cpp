@@ -46,6 +46,21 @@ void gemm_tile(void* vctx, int tile, int worker, int batch) noexcept {
                 c.scratch + static_cast<std::size_t>(worker) * c.scratch_stride);
 }
 
+// ---- PackANode ----------------------------------------------------------------------------
+int pack_a_tiles(const void* vctx, int batch) noexcept {
+  const auto& c = *static_cast<const PackANode*>(vctx);
+  const int blocks = ceil_div(c.rows_per_item * batch, c.table->gemm_mr);
+  return ceil_div(blocks, c.blocks_per_tile);
+}
+
+void pack_a_tile(void* vctx, int tile, int, int batch) noexcept {
+  const auto& c = *static_cast<const PackANode*>(vctx);
+  const int m = c.rows_per_item * batch;
+  const int blocks = ceil_div(m, c.table->gemm_mr);
+  const int b0 = tile * c.blocks_per_tile;
+  c.table->gemm_pack_a(c.a, c.lda, m, c.k, b0, std::min(blocks, b0 + c.blocks_per_tile), c.packed);
+}
+
 // ---- LayerNormNode -------------------------------------------------------------------------
 int layer_norm_tiles(const void* vctx, int batch) noexcept {
   const auto& c = *static_cast<const LayerNormNode*>(vctx);
@@ -155,6 +170,7 @@ void unpatchify_tile(void* vctx, int tile, int, int) noexcept {
 }  // namespace
 
 const NodeOps GemmNode::kOps = {gemm_tiles, gemm_tile};
+const NodeOps PackANode::kOps = {pack_a_tiles, pack_a_tile};
 const NodeOps LayerNormNode::kOps = {layer_norm_tiles, layer_norm_tile};
 const NodeOps AttentionNode::kOps = {attention_tiles, attention_tile};
 const NodeOps SetRowNode::kOps = {set_row_tiles, set_row_tile};
@@ -164,7 +180,7 @@ const NodeOps UnpatchifyNode::kOps = {unpatchify_tiles, unpatchify_tile};
 void choose_gemm_tiles(const kernels::KernelTable& t, int m, int n, int* tile_m, int* tile_n) {
   *tile_m = m <= kGemmMaxTileM ? m : (192 / t.gemm_mr) * t.gemm_mr;
   const int panels = ceil_div(n, t.gemm_nr);
-  *tile_n = ceil_div(panels, 4) * t.gemm_nr;
+  *tile_n = ceil_div(panels, 16) * t.gemm_nr;
 }
 
 void Graph::finalize(WorkerPool* pool, Placement placement, int max_batch) {

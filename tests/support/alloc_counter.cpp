@@ -32,7 +32,9 @@ void set_heap_counting(bool on) noexcept { g_on.store(on); }
 #if defined(__SANITIZE_ADDRESS__)
 // Under AddressSanitizer the allocator belongs to ASan: count through its hooks instead of
 // interposing malloc (which ASan already does).
-#include <sanitizer/allocator_interface.h>
+extern "C" int __sanitizer_install_malloc_and_free_hooks(void (*malloc_hook)(const volatile void*,
+                                                                             std::size_t),
+                                                         void (*free_hook)(const volatile void*));
 namespace {
 void on_malloc(const volatile void*, std::size_t) { count_alloc(); }
 void on_free(const volatile void* p) {

@@ -58,11 +58,27 @@ void gemm_pack_nn(const float* b, int k, int n, std::ptrdiff_t ldb, float* packe
 
 std::size_t gemm_scratch_floats(int /*tile_m*/, int /*k*/) { return 0; }
 
+// Packed A for the reference: a plain row-major [m][k] copy (MR = 1).
+std::size_t gemm_packed_a_floats(int m, int k) {
+  return static_cast<std::size_t>(m) * static_cast<std::size_t>(k);
+}
+
+void gemm_pack_a(const float* a, std::ptrdiff_t lda, int m, int k, int block0, int block1,
+                 float* packed) {
+  assert(0 <= block0 && block0 <= block1 && block1 <= m);
+  for (int i = block0; i < block1; ++i) {
+    for (int kk = 0; kk < k; ++kk)
+      packed[static_cast<std::ptrdiff_t>(i) * k + kk] = a[i * lda + kk];
+  }
+}
+
 void gemm(const GemmParams& p, int m0, int m1, int n0, int n1, float* /*scratch*/) {
   assert(0 <= m0 && m0 <= m1 && m1 <= p.m && 0 <= n0 && n0 <= n1 && n1 <= p.n);
-  assert(p.lda >= p.k && p.ldc >= p.n && (p.residual == nullptr || p.ldr >= p.n));
+  assert((p.packed_a != nullptr || p.lda >= p.k) && p.ldc >= p.n &&
+         (p.residual == nullptr || p.ldr >= p.n));
   for (int i = m0; i < m1; ++i) {
-    const float* a_row = p.a + i * p.lda;
+    const float* a_row =
+        p.packed_a != nullptr ? p.packed_a + static_cast<std::ptrdiff_t>(i) * p.k : p.a + i * p.lda;
     for (int j = n0; j < n1; ++j) {
       const float* b_col = p.packed_b + static_cast<std::ptrdiff_t>(j) * p.k;
       float acc = 0.0f;

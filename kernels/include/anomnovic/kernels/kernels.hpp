@@ -47,6 +47,10 @@ struct GemmParams {
   float* c = nullptr;
   std::ptrdiff_t ldc = 0;
   Activation act = Activation::kNone;
+  // Optional: A already packed by gemm_pack_a (all m rows, all k) in this table's layout.
+  // Then `a` is not read and tile bounds m0 must be multiples of gemm_mr. Packing A once per
+  // GEMM lets many column tiles share it instead of each packing all of A again.
+  const float* packed_a = nullptr;
 };
 
 // Scaled dot-product attention for one head and a block of query rows:
@@ -89,6 +93,13 @@ struct KernelTable {
   void (*gemm_pack_nt)(const float* w, int n, int k, std::ptrdiff_t ldw, float* packed) = nullptr;
   // Pack B given directly as [k, n] (row-major, leading dim ldb >= n).
   void (*gemm_pack_nn)(const float* b, int k, int n, std::ptrdiff_t ldb, float* packed) = nullptr;
+  // Floats needed to pack all of an [m, k] A (includes padding).
+  std::size_t (*gemm_packed_a_floats)(int m, int k) = nullptr;
+  // Packs row blocks [block0, block1) (each gemm_mr rows; the last may be partial) of A
+  // [m, k] (leading dim lda) into `packed` (sized by gemm_packed_a_floats(m, k)). Blocks are
+  // independent, so several workers can pack disjoint block ranges at once.
+  void (*gemm_pack_a)(const float* a, std::ptrdiff_t lda, int m, int k, int block0, int block1,
+                      float* packed) = nullptr;
   // Per-call scratch (floats) a gemm over a tile of at most tile_m rows with this k needs.
   std::size_t (*gemm_scratch_floats)(int tile_m, int k) = nullptr;
   // Compute output rows [m0, m1) and columns [n0, n1) of p. n0 % gemm_nr == 0;

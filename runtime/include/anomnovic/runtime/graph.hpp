@@ -113,11 +113,25 @@ struct GemmNode {
   std::size_t scratch_stride = 0;
 };
 
+// Packs a GEMM's A once (gemm_pack_a) so that all of the GEMM's column tiles share it.
+// A is [rows_per_item * batch, k]. Tiles: groups of blocks_per_tile micro-row blocks.
+struct PackANode {
+  static const NodeOps kOps;
+  const kernels::KernelTable* table = nullptr;
+  const float* a = nullptr;
+  std::ptrdiff_t lda = 0;
+  int rows_per_item = 0;
+  int k = 0;
+  float* packed = nullptr;
+  int blocks_per_tile = 4;
+};
+
 // Tile sizes for a GEMM output of m x n, from the shape alone (never from the thread count).
 // Small m (one image's tokens) is not cut at all: each tile then reads only its own columns
 // of B, so workers never stream the same weights twice, and A is packed once per tile.
-// Columns are cut into 4 tiles of whole micro-panels: measured on the MAE at 2 threads, more
-// tiles cost more in A re-packing (each tile packs all of A) than they gain in balance.
+// Columns are cut into ~16 tiles of whole micro-panels, enough for a dynamic split to even out
+// when one worker is slowed down. (With A packed once per GEMM by a PackANode, more column
+// tiles cost nothing extra; without it each tile packs all of A again.)
 inline constexpr int kGemmMaxTileM = 256;
 void choose_gemm_tiles(const kernels::KernelTable& t, int m, int n, int* tile_m, int* tile_n);
 
