@@ -7,6 +7,7 @@ packages=(
   libgtest-dev libgmock-dev libbenchmark-dev
   nlohmann-json3-dev libcli11-dev libeigen3-dev libopenblas-dev
   libopencv-dev
+  wordnet-base   # WordNet 3.0 data.noun: synonym noun matching of `anomnovic eval --wordnet`
   zlib1g-dev libicu-dev   # BPE tokenizer: gzip merges file, Unicode normalisation/classes
   libtorch-dev   # reference tests and the bench baseline only; the runtime never links it
   clang-format

@@ -97,8 +97,10 @@ Result write_pr_plot(const CocoEvalResult& r, const std::string& path) {
     int t;
     double thr;
     cv::Scalar color;
+    int width;  // the first curve wider, so that coinciding curves both show
   };
-  const Curve curves[2] = {{0, 0.50, cv::Scalar(200, 90, 20)}, {5, 0.75, cv::Scalar(30, 30, 220)}};
+  const Curve curves[2] = {{0, 0.50, cv::Scalar(200, 90, 20), 4},
+                           {5, 0.75, cv::Scalar(30, 30, 220), 2}};
   int legend_row = 0;
   for (const Curve& c : curves) {
     const auto p = r.mean_precision_curve(c.t);
@@ -106,7 +108,7 @@ Result write_pr_plot(const CocoEvalResult& r, const std::string& path) {
     if (valid) {
       std::vector<cv::Point> pts;
       for (int k = 0; k < kCocoNumRecall; ++k) pts.push_back(px(r.rec_thrs[k], p[k]));
-      cv::polylines(img, pts, false, c.color, 2, cv::LINE_AA);
+      cv::polylines(img, pts, false, c.color, c.width, cv::LINE_AA);
     }
     double ap = -1;
     if (valid) {
@@ -117,7 +119,7 @@ Result write_pr_plot(const CocoEvalResult& r, const std::string& path) {
     char buf[64];
     std::snprintf(buf, sizeof(buf), valid ? "IoU=%.2f  AP=%.3f" : "IoU=%.2f  (no GT)", c.thr, ap);
     const cv::Point o(left + pw - 210, top + 25 + 24 * legend_row++);
-    cv::line(img, o + cv::Point(0, -5), o + cv::Point(30, -5), c.color, 2, cv::LINE_AA);
+    cv::line(img, o + cv::Point(0, -5), o + cv::Point(30, -5), c.color, c.width, cv::LINE_AA);
     cv::putText(img, buf, o + cv::Point(38, 0), font, 0.5, black, 1, cv::LINE_AA);
   }
   const std::string tmp = tmp_name(path, ".png");
@@ -146,16 +148,16 @@ int run_eval_command(const EvalCommandArgs& a, std::FILE* out, std::FILE* err) {
     std::fprintf(err, "anomnovic eval: %s\n", dets.error().message.c_str());
     return 1;
   }
-  std::optional<SynonymSets> syn;
+  // Loaded in place (no move of the lemma table).
+  std::optional<runtime::Expected<SynonymSets>> syn;
   if (!a.wordnet.empty()) {
-    auto s = SynonymSets::load_wordnet_data(a.wordnet);
-    if (!s) {
-      std::fprintf(err, "anomnovic eval: --wordnet %s\n", s.error().message.c_str());
+    syn.emplace(SynonymSets::load_wordnet_data(a.wordnet));
+    if (!*syn) {
+      std::fprintf(err, "anomnovic eval: --wordnet %s\n", syn->error().message.c_str());
       return 1;
     }
-    syn = std::move(*s);
   }
-  const NounMatchStats nm = resolve_detection_nouns(*gt, syn ? &*syn : nullptr, &*dets);
+  const NounMatchStats nm = resolve_detection_nouns(*gt, syn ? &**syn : nullptr, &*dets);
   if (nm.exact + nm.synonym + nm.unmatched > 0) {
     std::fprintf(err,
                  "anomnovic eval: nouns mapped to GT categories: %zu exact, %zu synonym, "
