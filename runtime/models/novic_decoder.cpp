@@ -243,12 +243,11 @@ Expected<NovicDecoderConfig> infer_novic_decoder_config(const SafeTensors& st, i
         st.path() + ": pos_embedding.embedding.weight rows " + std::to_string(pos_r) +
             " must be at least prefix length + 1 = " + std::to_string(c.prefix_len + 1));
   }
-  if (auto r = check_tensors(st, novic_decoder_tensor_specs(c)); !r) {
-    // Only the optional causality_mask may be extra.
-    std::vector<TensorSpec> s = novic_decoder_tensor_specs(c);
-    s.push_back({"causality_mask", {c.max_positions(), c.max_positions()}});
-    if (auto r2 = check_tensors(st, s); !r2) return r2.error();
+  std::vector<TensorSpec> specs = novic_decoder_tensor_specs(c);
+  if (st.find("causality_mask") != nullptr) {  // the optional buffer
+    specs.push_back({"causality_mask", {c.max_positions(), c.max_positions()}});
   }
+  if (auto r = check_tensors(st, specs); !r) return r.error();
   return c;
 }
 

@@ -444,9 +444,11 @@ TEST(NovicDecoderGolden, BadInputsGiveClearErrors) {
   std::filesystem::remove_all(dir);
 }
 
-// Not a check: prints the decoder cost per crop at beam 10 for the paper-size decoder
-// (F 1024, H 512, 8 heads, 6 layers, FF 128, P 4) with random weights, V and Cmax as below.
-TEST(NovicDecoderTiming, PaperSizeBeam10PerCrop) {
+// Not a check (disabled; run with --gtest_also_run_disabled_tests
+// --gtest_filter=NovicDecoderTiming.*): prints the decoder cost per crop at beam 10 for the
+// paper-size decoder (F 1024, H 512, 8 heads, 6 layers, FF 128, P 4) with random weights, V and
+// Cmax as below.
+TEST(NovicDecoderTiming, DISABLED_PaperSizeBeam10PerCrop) {
   NovicDecoderConfig c;
   c.embed_dim = 1024;
   c.hidden_dim = 512;

@@ -33,7 +33,8 @@
 //   Upstream's NaN case (mode 'r' with a dead beam, outputs.json beam_k10_gr+prompt5) is not
 //   reproduced: dead beams stay -inf.
 // - After build(), forward_*/generate() do not allocate, lock or throw (buffers are sized for
-//   max_crops and max_beams at build time). Arguments beyond those sizes are clamped.
+//   max_crops and max_beams at build time). generate() returns false on arguments beyond
+//   those sizes; the lower-level calls clamp them.
 #pragma once
 
 #include <cstdint>
