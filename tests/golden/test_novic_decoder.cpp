@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -12,6 +13,7 @@
 #include <map>
 #include <nlohmann/json.hpp>
 #include <random>
+#include <regex>
 
 #include "alloc_counter.hpp"
 #include "anomnovic/runtime/novic_decoder.hpp"
@@ -78,8 +80,20 @@ std::unique_ptr<runtime::WorkerPool> make_pool(int threads) {
   return std::move(*p);
 }
 
+// The largest beam width of the fixture's runs (10 for NOVIC's default).
+int max_run_k(const Fixture& f) {
+  int k = 1;
+  for (const auto& [name, run] : f.outputs["runs"].items()) {
+    k = std::max(k, static_cast<int>(run["scores"][0].size()));
+  }
+  return k;
+}
+
+// Sized for all the fixture's embeddings and its widest run unless given.
 std::unique_ptr<NovicDecoder> make_decoder(const Fixture& f, runtime::WorkerPool& pool,
-                                           int max_crops = 8, int max_beams = 10) {
+                                           int max_crops = 0, int max_beams = 0) {
+  if (max_crops == 0) max_crops = static_cast<int>(f.embeds.shape[0]);
+  if (max_beams == 0) max_beams = max_run_k(f);
   auto d = NovicDecoder::build(
       f.cfg, *f.st, pool,
       {.isa = kernels::best_isa(), .max_crops = max_crops, .max_beams = max_beams});
@@ -217,26 +231,59 @@ struct RunSpec {
   GuideMode guide;
   float temperature;
   bool prompted;
+  std::string guide_key;  // outputs.json key of the prompted guide list ("guide5")
 };
 
-std::vector<std::vector<int>> guide_tokens(const Fixture& f, bool prompted) {
-  if (!prompted) return f.vocab.tokens;
+// Parses a GenerationConfig name `{greedy|beam}_k{K}_vnone_g{n|p|r}_t{T}_a0[+prompt{N}]`;
+// false for what this runtime does not implement ('all', a vocab prior, length normalisation).
+bool parse_run_name(const std::string& name, RunSpec* spec) {
+  static const std::regex re(
+      R"(^(greedy|beam|all)_k(\d+)_v(\w+)_g([npr])_t([0-9.]+)_a([0-9.]+)(\+prompt(\d+))?$)");
+  std::smatch m;
+  if (!std::regex_match(name, m, re)) return false;
+  if (m[1] == "all" || m[3] != "none" || std::stod(m[6]) != 0.0) return false;
+  spec->name = name;
+  spec->k = std::stoi(m[2]);
+  spec->guide = m[4] == "n"   ? GuideMode::kNone
+                : m[4] == "p" ? GuideMode::kPlain
+                              : GuideMode::kRenorm;
+  spec->temperature = std::stof(m[5]);
+  spec->prompted = m[7].matched;
+  spec->guide_key = m[7].matched ? "guide" + m[8].str() : "";
+  return true;
+}
+
+std::vector<std::string> guide_names(const Fixture& f, const std::string& key) {
+  if (key.empty()) return f.vocab.nouns;
+  std::vector<std::string> out;
+  for (const auto& noun : f.outputs[key]) out.push_back(noun.get<std::string>());
+  return out;
+}
+
+std::vector<std::vector<int>> guide_tokens(const Fixture& f, const std::string& key) {
+  if (key.empty()) return f.vocab.tokens;
   std::vector<std::vector<int>> out;
-  for (const auto& noun : f.outputs["guide5"]) {
+  for (const auto& noun : f.outputs[key]) {
     const std::string s = noun.get<std::string>();
     for (std::size_t i = 0; i < f.vocab.nouns.size(); ++i) {
       if (f.vocab.nouns[i] == s) out.push_back(f.vocab.tokens[i]);
     }
   }
-  EXPECT_EQ(out.size(), f.outputs["guide5"].size());
+  EXPECT_EQ(out.size(), f.outputs[key].size()) << "guide nouns not in the model vocabulary";
   return out;
+}
+
+std::string no_spaces(std::string s) {
+  s.erase(std::remove(s.begin(), s.end(), ' '), s.end());
+  return s;
 }
 
 void check_run(const Fixture& f, NovicDecoder& dec, const RunSpec& spec) {
   SCOPED_TRACE(spec.name);
   ASSERT_TRUE(f.outputs["runs"].contains(spec.name));
   const auto& run = f.outputs["runs"][spec.name];
-  const auto gt = guide_tokens(f, spec.prompted);
+  const auto gt = guide_tokens(f, spec.guide_key);
+  const auto names = guide_names(f, spec.guide_key);
   auto trie = TokenTrie::build(gt, f.cfg.vocab_size, f.cfg.token_length);
   ASSERT_TRUE(trie) << trie.error().message;
   runtime::NovicBeams out = dec.make_output();
@@ -268,6 +315,11 @@ void check_run(const Fixture& f, NovicDecoder& dec, const RunSpec& spec) {
         const std::string pred = run["preds"][b][j].get<std::string>();
         const auto& tok = gt[out.targets[b * spec.k + j]];
         EXPECT_EQ(std::vector<int>(seq, seq + tok.size()), tok) << pred;
+        // The trie leaf names the noun: no detokenizer needed for guided output. Upstream's
+        // detokenised preds space out punctuation ("baby - walker" for "baby-walker"), so
+        // compare without spaces.
+        EXPECT_EQ(no_spaces(names[out.targets[b * spec.k + j]]), no_spaces(pred))
+            << "sample " << b << " beam " << j;
       }
     }
   }
@@ -279,46 +331,67 @@ TEST(NovicDecoderGolden, GenerationMatchesUpstream) {
   Fixture f = load_fixture();
   auto pool = make_pool(2);
   auto dec = make_decoder(f, *pool);
-  const std::vector<RunSpec> runs = {
-      {"greedy_k1_vnone_gn_t1_a0", 1, GuideMode::kNone, 1.0f, false},
-      {"greedy_k1_vnone_gp_t1_a0", 1, GuideMode::kPlain, 1.0f, false},
-      {"greedy_k1_vnone_gr_t1_a0", 1, GuideMode::kRenorm, 1.0f, false},
-      {"beam_k10_vnone_gp_t1_a0", 10, GuideMode::kPlain, 1.0f, false},
-      {"beam_k10_vnone_gr_t1_a0", 10, GuideMode::kRenorm, 1.0f, false},
-      {"beam_k10_vnone_gn_t1_a0", 10, GuideMode::kNone, 1.0f, false},
-      {"beam_k10_vnone_gn_t0.5_a0", 10, GuideMode::kNone, 0.5f, false},
-      {"beam_k10_vnone_gp_t1_a0+prompt5", 10, GuideMode::kPlain, 1.0f, true},
-      {"beam_k3_vnone_gp_t1_a0+prompt5", 3, GuideMode::kPlain, 1.0f, true},
-      {"beam_k3_vnone_gr_t1_a0+prompt5", 3, GuideMode::kRenorm, 1.0f, true},
-      {"greedy_k1_vnone_gp_t1_a0+prompt5", 1, GuideMode::kPlain, 1.0f, true},
-  };
-  for (const RunSpec& r : runs) check_run(f, *dec, r);
+  // Every run this runtime implements; upstream's degenerate all-NaN run is checked by
+  // DegenerateRenormPromptRunGivesSaneResult instead.
+  int checked = 0;
+  std::string list;
+  for (const auto& [name, run] : f.outputs["runs"].items()) {
+    RunSpec spec;
+    if (!parse_run_name(name, &spec)) continue;
+    bool nan = false;
+    for (const auto& row : run["scores"]) {
+      for (const auto& v : row) nan = nan || (v.is_string() && v.get<std::string>() == "nan");
+    }
+    if (nan) continue;
+    check_run(f, *dec, spec);
+    ++checked;
+    list += " " + name;
+  }
+  std::printf("checked %d runs:%s\n", checked, list.c_str());
+  EXPECT_GE(checked, 6);  // greedy and beam, modes n/p/r, at least
 }
 
 TEST(NovicDecoderGolden, DegenerateRenormPromptRunGivesSaneResult) {
   SKIP_WITHOUT_FIXTURE();
-  // Upstream's beam_k10_gr+prompt5 is all NaN (see fixtures/README.md). Ours: the finite beams
-  // are exactly the 3-beam run's beams (same search restricted to 5 guides; a width >= #guides
-  // keeps every live path) and the rest are -inf.
+  // Upstream's beam_k10_vnone_gr_t1_a0+prompt5 is all NaN (fixtures/README.md). Ours: with a
+  // width >= the number of guides, beam search keeps every live path, so it is exhaustive and
+  // its finite beams equal the upstream 'all' run (every guide scored by teacher forcing, top
+  // k); the remaining beams are -inf.
   Fixture f = load_fixture();
   auto pool = make_pool(1);
   auto dec = make_decoder(f, *pool);
-  const auto gt = guide_tokens(f, true);
-  auto trie = TokenTrie::build(gt, f.cfg.vocab_size, f.cfg.token_length);
-  ASSERT_TRUE(trie);
-  runtime::NovicBeams out = dec->make_output();
-  const int B = static_cast<int>(f.embeds.shape[0]);
-  ASSERT_TRUE(dec->generate(f.embeds.data.data(), B, {10, GuideMode::kRenorm, 1.0f}, &*trie, &out));
-  const auto& all = f.outputs["runs"]["all_k5_vnone_gr_t1_a0+prompt5"];
-  for (int b = 0; b < B; ++b) {
-    int finite = 0;
-    for (int j = 0; j < 10; ++j) finite += std::isfinite(out.scores[b * 10 + j]) ? 1 : 0;
-    EXPECT_EQ(finite, static_cast<int>(gt.size())) << "sample " << b;
-    // With K >= #guides the beam search is exhaustive: it equals 'all' (teacher-forced scores).
-    for (int j = 0; j < std::min<int>(finite, 5); ++j) {
-      EXPECT_NEAR(out.scores[b * 10 + j], all["scores"][b][j].get<double>(), kScoreTol);
+  const int K = dec->options().max_beams;
+  int checked = 0;
+  for (const auto& [name, all] : f.outputs["runs"].items()) {
+    static const std::regex re(R"(^all_k(\d+)_vnone_gr_t1_a0\+prompt(\d+)$)");
+    std::smatch m;
+    if (!std::regex_match(name, m, re)) continue;
+    const std::string key = "guide" + m[2].str();
+    const auto gt = guide_tokens(f, key);
+    if (static_cast<int>(gt.size()) > K) continue;
+    SCOPED_TRACE(name);
+    auto trie = TokenTrie::build(gt, f.cfg.vocab_size, f.cfg.token_length);
+    ASSERT_TRUE(trie);
+    runtime::NovicBeams out = dec->make_output();
+    const int B = static_cast<int>(f.embeds.shape[0]);
+    ASSERT_TRUE(
+        dec->generate(f.embeds.data.data(), B, {K, GuideMode::kRenorm, 1.0f}, &*trie, &out));
+    const int kall = std::stoi(m[1]);
+    for (int b = 0; b < B; ++b) {
+      int finite = 0;
+      for (int j = 0; j < K; ++j) finite += std::isfinite(out.scores[b * K + j]) ? 1 : 0;
+      EXPECT_EQ(finite, static_cast<int>(gt.size())) << "sample " << b;
+      for (int j = 0; j < std::min(finite, kall); ++j) {
+        EXPECT_NEAR(out.scores[b * K + j], all["scores"][b][j].get<double>(), kScoreTol);
+        const auto& want = all["tokens"][b][j];
+        for (std::size_t cidx = 0; cidx < want.size() && cidx < std::size_t(out.cmax); ++cidx) {
+          EXPECT_EQ(out.seq(b, j)[cidx], want[cidx].get<int>()) << "sample " << b << " beam " << j;
+        }
+      }
     }
+    ++checked;
   }
+  if (checked == 0) GTEST_SKIP() << "no all_k*_gr+prompt run with a guide list <= max_beams";
 }
 
 TEST(NovicDecoderGolden, BatchEqualsOneAtATimeAndThreadCountInvariant) {
