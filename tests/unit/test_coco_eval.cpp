@@ -215,6 +215,19 @@ TEST(CocoEval, IouTieAtThresholdMatches) {
   EXPECT_EQ(r.recall_at(6, 0, 0, 2), 0.5);  // not at t = 0.8
 }
 
+TEST(CocoEval, LaterGtWithEqualIouReplacesTheBest) {
+  // det1 lies midway between GT a and GT b (IoU 80/120 with both, the same double). The scan
+  // keeps the later GT on equal IoU (the skip test is IoU < best), so det1 takes b and det2
+  // (IoU 1 with a, 60/140 with b) takes a: two TPs. Keeping the first would leave det2 an FP.
+  const auto gt = make_gt({1}, {1}, {{1, 1, {0, 0, 10, 10}}, {1, 1, {4, 0, 10, 10}}});
+  const auto dets = make_dets({{1, 1, {2, 0, 10, 10}, .9}, {1, 1, {0, 0, 10, 10}, .8}});
+  ASSERT_EQ(coco_box_iou(dets[0].bbox, gt.annotations[0].bbox, false),
+            coco_box_iou(dets[0].bbox, gt.annotations[1].bbox, false));
+  const CocoEvalResult r = evaluate_coco(gt, dets, CocoEvalParams{});
+  EXPECT_NEAR(r.stats[1], 1.0, kOneTol);    // AP50
+  EXPECT_EQ(r.recall_at(0, 0, 0, 2), 1.0);  // both GTs matched at IoU 0.5
+}
+
 TEST(CocoEval, CrowdIouIsOverDetectionArea) {
   const std::array<double, 4> crowd{200, 0, 300, 300}, d{210, 10, 50, 50};
   EXPECT_EQ(coco_box_iou(d, crowd, true), 1.0);
@@ -223,7 +236,7 @@ TEST(CocoEval, CrowdIouIsOverDetectionArea) {
 }
 
 TEST(CocoEval, CrowdMatchesManyAndIsIgnored) {
-  // Case5 without the crowd region: the two dets inside it become false positives.
+  // Case5: a crowd GT absorbs any number of detections inside it, which are then ignored.
   RefCase c = reference_cases()[4];
   const CocoEvalResult with_crowd = evaluate_coco(c.gt, c.dets, CocoEvalParams{});
   EXPECT_NEAR(with_crowd.stats[0], 1.0, kOneTol);
@@ -257,7 +270,9 @@ TEST(CocoEval, NonCrowdGtIsPreferredOverCrowd) {
   ASSERT_NEAR(coco_box_iou(dets[0].bbox, gt.annotations[1].bbox, false), 0.6, 1e-12);
   const CocoEvalResult r = evaluate_coco(gt, dets, CocoEvalParams{});
   EXPECT_NEAR(r.stats[1], 1.0, kOneTol);  // AP50: matched the regular GT
-  EXPECT_EQ(r.stats[2], 0.0);  // AP75: below 0.6 it falls to the crowd region (ignored), no TP
+  // AP75: IoU 0.6 is too low for the regular GT; the det matches the crowd region and is
+  // ignored: no TP (and no FP), AP 0.
+  EXPECT_EQ(r.stats[2], 0.0);
 }
 
 TEST(CocoEval, NoDetectionsAtAll) {
