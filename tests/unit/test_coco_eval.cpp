@@ -253,6 +253,19 @@ TEST(CocoEval, CrowdMatchesManyAndIsIgnored) {
   EXPECT_NEAR(evaluate_coco(c.gt, c.dets, CocoEvalParams{}).stats[0], 1.0 / 3.0, 1e-12);
 }
 
+TEST(CocoEval, MatchToGtIdZeroCountsAsUnmatchedAsInPycocotools) {
+  // cocoeval.py records a match as the GT's id in dtMatches and tests it for truth: a GT with
+  // id 0 is matched (no other det can take it) but its det counts as a false positive.
+  auto gt = make_gt({1}, {1}, {{1, 1, {0, 0, 10, 10}}});
+  gt.annotations[0].id = 0;
+  const auto dets = make_dets({{1, 1, {0, 0, 10, 10}, .9}});
+  const CocoEvalResult r = evaluate_coco(gt, dets, CocoEvalParams{});
+  EXPECT_EQ(r.stats[0], 0.0);
+  EXPECT_EQ(r.stats[8], 0.0);
+  gt.annotations[0].id = 1;
+  EXPECT_NEAR(evaluate_coco(gt, dets, CocoEvalParams{}).stats[0], 1.0, kOneTol);
+}
+
 TEST(CocoEval, OnlyCrowdGtGivesNoEntries) {
   const auto gt = make_gt({1}, {1}, {{1, 1, {0, 0, 100, 100}, true}});
   const auto dets = make_dets({{1, 1, {0, 0, 100, 100}, .9}});
@@ -381,12 +394,14 @@ TEST(CocoLoad, GoodFilesLoad) {
   ASSERT_TRUE(gt) << gt.error().message;
   EXPECT_EQ(gt->annotations.size(), 1u);
   auto d = parse_coco_detections(R"([{"image_id":1,"category_id":1,"bbox":[0,0,10,10],"score":0.5},
-    {"image_id":1,"noun":"Cup","bbox":[0,0,10,10],"score":0.4}])",
+    {"image_id":1,"noun":"Cup","bbox":[0,0,10,10],"score":0.4},
+    {"image_id":1,"name":"mug","bbox":[0,0,10,10],"score":0.3}])",
                                  "d.json", *gt);
   ASSERT_TRUE(d) << d.error().message;
-  ASSERT_EQ(d->size(), 2u);
+  ASSERT_EQ(d->size(), 3u);
   EXPECT_FALSE((*d)[1].category_id.has_value());
   EXPECT_EQ((*d)[1].noun, "Cup");
+  EXPECT_EQ((*d)[2].noun, "mug");  // "name" is accepted for "noun"
 }
 
 TEST(CocoLoad, MissingAreaDefaultsToBoxArea) {
