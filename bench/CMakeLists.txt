@@ -10,6 +10,7 @@ add_executable(anomnovic-bench
   peak.cpp
   bench_kernels.cpp
   bench_mae.cpp
+  ort_baseline.cpp
   machine.cpp
 )
 target_include_directories(anomnovic-bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}
@@ -20,6 +21,26 @@ target_compile_options(anomnovic-bench PRIVATE ${ANOMNOVIC_WARNINGS})
 if(ANOMNOVIC_WITH_TORCH AND TARGET anomnovic_torch_mae)
   target_compile_definitions(anomnovic-bench PRIVATE ANOMNOVIC_BENCH_WITH_TORCH=1)
   target_link_libraries(anomnovic-bench PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})
+endif()
+# ONNX Runtime baseline of `bench mae` (docs/onnxruntime.md): compiled only with the C API
+# headers (tools/fetch-onnxruntime.sh puts them in third_party/onnxruntime/include, the default);
+# the library itself is dlopen()ed at run time, so nothing links against it.
+set(ANOMNOVIC_ORT_INCLUDE_DIR "" CACHE PATH
+  "Directory of onnxruntime_c_api.h for the bench's ONNX Runtime baseline (empty: look in third_party/onnxruntime/include)")
+set(_anomnovic_ort_include "${ANOMNOVIC_ORT_INCLUDE_DIR}")
+if(NOT _anomnovic_ort_include AND EXISTS "${PROJECT_SOURCE_DIR}/third_party/onnxruntime/include/onnxruntime_c_api.h")
+  set(_anomnovic_ort_include "${PROJECT_SOURCE_DIR}/third_party/onnxruntime/include")
+endif()
+if(_anomnovic_ort_include)
+  if(NOT EXISTS "${_anomnovic_ort_include}/onnxruntime_c_api.h")
+    message(FATAL_ERROR "ANOMNOVIC_ORT_INCLUDE_DIR=${_anomnovic_ort_include}: no onnxruntime_c_api.h there")
+  endif()
+  message(STATUS "bench: ONNX Runtime baseline built with headers from ${_anomnovic_ort_include}")
+  target_include_directories(anomnovic-bench SYSTEM PRIVATE "${_anomnovic_ort_include}")
+  target_compile_definitions(anomnovic-bench PRIVATE ANOMNOVIC_BENCH_WITH_ORT=1)
+  target_link_libraries(anomnovic-bench PRIVATE ${CMAKE_DL_LIBS})
+else()
+  message(STATUS "bench: ONNX Runtime baseline not built (no ANOMNOVIC_ORT_INCLUDE_DIR)")
 endif()
 # Eigen is header-only: its SIMD level is the compile flags'. Build the kernel bench (the only
 # place Eigen runs) for AVX-512 so the comparison is fair; it needs an AVX-512 CPU to run.

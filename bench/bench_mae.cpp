@@ -1,14 +1,16 @@
 // bench_mae.cpp: MAE forward latency, ours next to libtorch, same weights, same threads.
 //
 // Method: build both once; warm up; then alternate blocks of `block` runs (ours, then
-// libtorch) until each has `runs` samples, so both see the same foreign load over the same
-// minutes. Report min/p50/p90/p99/max, GFLOP/s, the fraction of the FMA peak measured at the
-// start of the same run, the ratio libtorch/ours at p50, and a per-node-kind breakdown.
+// libtorch, then ONNX Runtime when --ort-lib/--ort-model are given) until each has `runs`
+// samples, so all see the same foreign load over the same minutes. Report min/p50/p90/p99/max,
+// GFLOP/s, the fraction of the FMA peak measured at the start of the same run, the ratio
+// baseline/ours at p50, the output agreement, and a per-node-kind breakdown.
 #include "bench_mae.hpp"
 
 #include <unistd.h>
 
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
@@ -17,6 +19,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <string>
@@ -24,6 +27,7 @@
 
 #include "anomnovic/runtime/mae.hpp"
 #include "machine.hpp"
+#include "ort_baseline.hpp"
 #include "peak.hpp"
 #include "random_mae.hpp"
 #include "stats.hpp"
@@ -53,6 +57,10 @@ struct Args {
   std::string baseline = "libtorch";
   std::string json;
   bool no_reexec = false;
+  std::string ort_lib;    // libonnxruntime.so.1: adds ONNX Runtime as an engine
+  std::string ort_model;  // the same model as ONNX (tools/export_mae_onnx.py)
+  bool ort_spin = true;
+  std::string write_model;  // write the random paper-configuration model here and exit
 };
 
 double ms_since(Clock::time_point t0) {
@@ -148,6 +156,15 @@ int run(const Args& a) {
   std::string dir = a.model;
   std::string temp;
   runtime::MaeConfig cfg;
+  if (!a.write_model.empty()) {
+    if (auto r = testing::write_random_mae(cfg, a.write_model, 20261213); !r) {
+      std::fprintf(stderr, "anomnovic bench mae: %s\n", r.error().message.c_str());
+      return 1;
+    }
+    std::printf("wrote the paper-configuration MAE with the bench's random weights to %s\n",
+                a.write_model.c_str());
+    return 0;
+  }
   if (dir.empty()) {
     temp = (std::filesystem::temp_directory_path() /
             ("anomnovic_bench_mae_" + std::to_string(getpid())))
@@ -219,7 +236,48 @@ int run(const Args& a) {
   }
 #endif
 
+  // ONNX Runtime: same input (the bench's copy), its own output buffer.
+  const std::size_t out_n = model.output_floats_per_item() * static_cast<std::size_t>(a.batch);
+  std::vector<float> ort_out;
+  std::unique_ptr<OrtBaseline> ort;
+  if (!a.ort_lib.empty() || !a.ort_model.empty()) {
+    if (!OrtBaseline::built()) {
+      std::printf(
+          "ONNX Runtime baseline: not built (configure with -DANOMNOVIC_ORT_INCLUDE_DIR; "
+          "docs/onnxruntime.md)\n");
+    } else {
+      ort_out.assign(out_n, 0.0f);
+      OrtBaseline::Options oo;
+      oo.library = a.ort_lib;
+      oo.model = a.ort_model;
+      oo.threads = a.threads;
+      oo.spin = a.ort_spin;
+      oo.input_shape = {a.batch, cfg.in_channels, cfg.image_size, cfg.image_size};
+      oo.output_shape = {a.batch, cfg.out_channels, cfg.image_size, cfg.image_size};
+      oo.input = input.data();
+      oo.output = ort_out.data();
+      const auto t0 = Clock::now();
+      auto o = OrtBaseline::create(oo);
+      if (!o) {
+        std::fprintf(stderr, "anomnovic bench mae: ONNX Runtime baseline: %s\n",
+                     o.error().message.c_str());
+        return 1;
+      }
+      ort = std::move(*o);
+      std::printf(
+          "ONNX Runtime %s: session %.0f ms; %d intra-op threads, 1 inter-op, sequential, "
+          "optimization all, spinning %s\n",
+          ort->version().c_str(), ms_since(t0), a.threads, a.ort_spin ? "on" : "off");
+    }
+  }
+
   for (int i = 0; i < a.warmup; ++i) model.run(a.batch);
+  for (int i = 0; ort && i < a.warmup; ++i) {
+    if (auto r = ort->run(); !r) {
+      std::fprintf(stderr, "anomnovic bench mae: %s\n", r.error().message.c_str());
+      return 1;
+    }
+  }
 #ifdef ANOMNOVIC_BENCH_WITH_TORCH
   torch::Tensor ty;
   if (with_torch) {
@@ -227,7 +285,7 @@ int run(const Args& a) {
   }
 #endif
 
-  std::vector<double> ours, theirs;
+  std::vector<double> ours, theirs, ort_ms;
   std::map<std::string, std::vector<double>> node_ms;  // kind -> per-run sum
   model.graph().set_timing(true);
   while (static_cast<int>(ours.size()) < a.runs) {
@@ -248,6 +306,15 @@ int run(const Args& a) {
       theirs.push_back(ms_since(t0));
     }
 #endif
+    for (int i = 0; ort && i < a.block && static_cast<int>(ort_ms.size()) < a.runs; ++i) {
+      const auto t0 = Clock::now();
+      const runtime::Result r = ort->run();
+      ort_ms.push_back(ms_since(t0));
+      if (!r) {
+        std::fprintf(stderr, "anomnovic bench mae: %s\n", r.error().message.c_str());
+        return 1;
+      }
+    }
   }
 
   const Summary so = summarize(ours);
@@ -294,6 +361,31 @@ int run(const Args& a) {
     j["relative_l2_vs_libtorch"] = std::sqrt(err / norm);
 #endif
   }
+  if (ort && !ort_ms.empty()) {
+    const Summary sr = summarize(ort_ms);
+    const std::string name =
+        "onnxruntime " + ort->version().substr(0, ort->version().find(' ')) + " (CPU EP, fp32)";
+    row(name.c_str(), sr);
+    std::printf("ratio onnxruntime / anomnovic at p50: %.2fx (min: %.2fx)\n", sr.p50 / so.p50,
+                sr.min / so.min);
+    // Same weights (exported), same input: relative L2 of ONNX Runtime's output against ours.
+    double err = 0, norm = 0, max_abs = 0;
+    for (std::size_t i = 0; i < out_n; ++i) {
+      const double d = double(ort_out[i]) - model.output()[i];
+      err += d * d;
+      norm += double(model.output()[i]) * model.output()[i];
+      max_abs = std::max(max_abs, std::fabs(d));
+    }
+    const double rel = norm > 0 ? std::sqrt(err / norm) : std::sqrt(err);
+    std::printf("output agreement with onnxruntime: relative L2 error %.2e, max |diff| %.2e\n", rel,
+                max_abs);
+    j["onnxruntime"] = summary_json(sr);
+    j["onnxruntime"]["version"] = ort->version();
+    j["onnxruntime"]["spinning"] = a.ort_spin;
+    j["onnxruntime"]["model"] = a.ort_model;
+    j["ratio_onnxruntime_over_anomnovic_p50"] = sr.p50 / so.p50;
+    j["relative_l2_vs_onnxruntime"] = rel;
+  }
   std::printf("\nper stage (p50 over runs, ms):\n");
   for (auto& [kind, v] : node_ms) {
     const Summary s = summarize(v);
@@ -333,12 +425,25 @@ int bench_mae_main(int argc, char** argv) {
   app.add_option("--baseline", a.baseline, "libtorch or none")
       ->check(CLI::IsMember({"libtorch", "none"}));
   app.add_option("--json", a.json, "Write the results as JSON");
+  app.add_option("--ort-lib", a.ort_lib,
+                 "ONNX Runtime library (libonnxruntime.so.1): adds it as an engine "
+                 "(docs/onnxruntime.md)");
+  app.add_option("--ort-model", a.ort_model,
+                 "The same model as ONNX, fixed batch = --batch (tools/export_mae_onnx.py)");
+  app.add_option("--ort-spin", a.ort_spin, "ONNX Runtime intra-op spinning, 1 (its default) or 0");
+  app.add_option("--write-model", a.write_model,
+                 "Write the paper-configuration model with the bench's random weights (the "
+                 "default model) to this directory and exit");
   app.add_flag("--no-reexec", a.no_reexec,
                "Do not restart with OMP_WAIT_POLICY=PASSIVE and OPENBLAS_NUM_THREADS=--threads");
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
     return app.exit(e);
+  }
+  if (a.ort_lib.empty() != a.ort_model.empty()) {
+    std::fprintf(stderr, "anomnovic bench mae: --ort-lib and --ort-model go together\n");
+    return 2;
   }
 #ifdef ANOMNOVIC_BENCH_WITH_TORCH
   // libtorch's best configuration (perf.md §2.1): passive OpenMP waits and an OpenBLAS pool
