@@ -574,6 +574,49 @@ TEST(Cropper, PadsOutsideTheFrameWithTheMeanColour) {
   }
 }
 
+// A crop of a frame equals the same resize of the explicitly cut (and mean-padded) sub-image:
+// checks the source offsets and the padding on a random image, for rectangles inside, across
+// and outside the frame edges.
+TEST(Cropper, EqualsResizeOfTheExplicitlyCutSubImage) {
+  const int w = 97, h = 61, sc = 24;
+  std::mt19937 rng(3);
+  std::vector<std::uint8_t> img(static_cast<std::size_t>(w) * h * 3);
+  for (auto& v : img) v = static_cast<std::uint8_t>(rng());
+  const CropConfig cfg = crop_config(CropBorder::kPadMean, 1.3f);
+  auto cr = Cropper::configure(cfg, 1, sc);
+  ASSERT_TRUE(cr);
+  CropConfig whole = crop_config(CropBorder::kClip, 1.0f, false);
+  const Box cases[] = {{30, 20, 25, 15, 1, BoxSource::kMask},
+                       {0, 5, 20, 50, 1, BoxSource::kMask},
+                       {80, 45, 17, 16, 1, BoxSource::kMask},
+                       {10, 0, 60, 61, 1, BoxSource::kMask}};
+  for (const Box& b : cases) {
+    const CropRect r = crop_rect(b, w, h, cfg);
+    const int cw = r.x1 - r.x0, ch = r.y1 - r.y0;
+    std::vector<std::uint8_t> sub(static_cast<std::size_t>(cw) * ch * 3);
+    for (int y = 0; y < ch; ++y) {
+      for (int x = 0; x < cw; ++x) {
+        const int fx = r.x0 + x, fy = r.y0 + y;
+        for (int c = 0; c < 3; ++c) {
+          sub[(static_cast<std::size_t>(y) * cw + x) * 3 + c] =
+              fx >= 0 && fy >= 0 && fx < w && fy < h
+                  ? img[(static_cast<std::size_t>(fy) * w + fx) * 3 + c]
+                  : static_cast<std::uint8_t>(std::lround(255.0 * cfg.mean[c]));
+        }
+      }
+    }
+    whole.max_frame_width = cw;
+    whole.max_frame_height = ch;
+    auto ref_cropper = Cropper::configure(whole, 1, sc);
+    ASSERT_TRUE(ref_cropper);
+    const Box all{0, 0, static_cast<float>(cw), static_cast<float>(ch), 1, BoxSource::kMask};
+    std::vector<float> got(3 * sc * sc), want(3 * sc * sc);
+    ASSERT_EQ(cr->run(img.data(), w, h, &b, 1, got.data()), 1);
+    ASSERT_EQ(ref_cropper->run(sub.data(), cw, ch, &all, 1, want.data()), 1);
+    EXPECT_EQ(got, want) << "rect " << r.x0 << "," << r.y0 << " " << cw << "x" << ch;
+  }
+}
+
 TEST(Cropper, BatchCapAndInvalidFrames) {
   const int w = 32, h = 32, sc = 8;
   const auto img = gradient(w, h);
