@@ -39,6 +39,22 @@ if(_anomnovic_ort_include)
   target_include_directories(anomnovic-bench SYSTEM PRIVATE "${_anomnovic_ort_include}")
   target_compile_definitions(anomnovic-bench PRIVATE ANOMNOVIC_BENCH_WITH_ORT=1)
   target_link_libraries(anomnovic-bench PRIVATE ${CMAKE_DL_LIBS})
+  # test_ort_baseline: our MAE against its ONNX export run by ONNX Runtime; skips at run time
+  # without the library or python3-onnx.
+  set(ANOMNOVIC_ORT_LIBRARY "${PROJECT_SOURCE_DIR}/third_party/onnxruntime/lib/libonnxruntime.so.1"
+    CACHE FILEPATH "libonnxruntime for test_ort_baseline")
+  if(ANOMNOVIC_BUILD_TESTS AND COMMAND anomnovic_add_test)
+    find_package(GTest REQUIRED)  # imported targets are per directory
+    include(GoogleTest)
+    anomnovic_add_test(test_ort_baseline golden
+      ${PROJECT_SOURCE_DIR}/tests/golden/test_ort_baseline.cpp ort_baseline.cpp)
+    target_include_directories(test_ort_baseline SYSTEM PRIVATE "${_anomnovic_ort_include}")
+    target_include_directories(test_ort_baseline PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}
+      ${PROJECT_SOURCE_DIR}/tests/support)
+    target_compile_definitions(test_ort_baseline PRIVATE ANOMNOVIC_BENCH_WITH_ORT=1
+      ANOMNOVIC_ORT_LIBRARY="${ANOMNOVIC_ORT_LIBRARY}" ANOMNOVIC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+    target_link_libraries(test_ort_baseline PRIVATE ${CMAKE_DL_LIBS})
+  endif()
 else()
   message(STATUS "bench: ONNX Runtime baseline not built (no ANOMNOVIC_ORT_INCLUDE_DIR)")
 endif()
