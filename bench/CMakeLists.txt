@@ -26,9 +26,9 @@ endif()
 # headers (tools/fetch-onnxruntime.sh puts them in third_party/onnxruntime/include, the default);
 # the library itself is dlopen()ed at run time, so nothing links against it.
 set(ANOMNOVIC_ORT_INCLUDE_DIR "" CACHE PATH
-  "Directory of onnxruntime_c_api.h for the bench's ONNX Runtime baseline (empty: look in third_party/onnxruntime/include)")
+  "Directory of onnxruntime_c_api.h for the bench's ONNX Runtime baseline (empty: third_party/onnxruntime/include if there; OFF: none)")
 set(_anomnovic_ort_include "${ANOMNOVIC_ORT_INCLUDE_DIR}")
-if(NOT _anomnovic_ort_include AND EXISTS "${PROJECT_SOURCE_DIR}/third_party/onnxruntime/include/onnxruntime_c_api.h")
+if("${ANOMNOVIC_ORT_INCLUDE_DIR}" STREQUAL "" AND EXISTS "${PROJECT_SOURCE_DIR}/third_party/onnxruntime/include/onnxruntime_c_api.h")
   set(_anomnovic_ort_include "${PROJECT_SOURCE_DIR}/third_party/onnxruntime/include")
 endif()
 if(_anomnovic_ort_include)
