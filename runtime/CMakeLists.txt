@@ -11,6 +11,7 @@ add_library(anomnovic_runtime STATIC
   src/bpe_tokenizer.cpp
   models/mae.cpp
   models/novic_decoder.cpp
+  models/clip_tower.cpp
 )
 add_library(anomnovic::runtime ALIAS anomnovic_runtime)
 target_include_directories(anomnovic_runtime PUBLIC

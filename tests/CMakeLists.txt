@@ -48,6 +48,10 @@ anomnovic_add_test(test_novic_decoder golden golden/test_novic_decoder.cpp)
 target_link_libraries(test_novic_decoder PRIVATE anomnovic_alloc_counter nlohmann_json::nlohmann_json)
 target_compile_definitions(test_novic_decoder PRIVATE
   ANOMNOVIC_NOVIC_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/novic-decoder")
+anomnovic_add_test(test_clip_tower golden golden/test_clip_tower.cpp)
+target_link_libraries(test_clip_tower PRIVATE anomnovic_alloc_counter)
+target_compile_definitions(test_clip_tower PRIVATE
+  ANOMNOVIC_CLIP_VIT_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/clip-vit")
 
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 anomnovic_add_test(test_cli unit unit/test_cli_infer.cpp)
@@ -88,4 +92,15 @@ if(ANOMNOVIC_BUILD_FUZZ)
   target_compile_options(fuzz_safetensors PRIVATE -fsanitize=fuzzer,address,undefined
     -fno-sanitize-recover=undefined)
   target_link_options(fuzz_safetensors PRIVATE -fsanitize=fuzzer,address,undefined)
+endif()
+
+# ROS <-> DDS names (no Fast DDS needed).
+anomnovic_add_test(test_ros_names unit unit/test_ros_names.cpp)
+target_link_libraries(test_ros_names PRIVATE anomnovic::idl_names)
+# Real Fast DDS loopback with the generated ROS 2 types and qos/profiles.xml.
+if(ANOMNOVIC_WITH_DDS)
+  anomnovic_add_test(test_dds_loopback dds dds/test_loopback.cpp)
+  target_link_libraries(test_dds_loopback PRIVATE anomnovic::idl anomnovic::qos)
+  target_compile_definitions(test_dds_loopback PRIVATE
+    ANOMNOVIC_QOS_PROFILES_FILE="${ANOMNOVIC_QOS_PROFILES_FILE}")
 endif()
