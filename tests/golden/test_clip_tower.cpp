@@ -68,6 +68,7 @@ void expect_close(const std::string& what, const float* got, const std::vector<f
         ADD_FAILURE() << what << "[" << i << "]: got " << got[i] << " want " << want[i];
     }
   }
+  std::printf("  %-24s max |d| %.3g over %zu values\n", what.c_str(), max_abs, n);
   EXPECT_EQ(bad, 0) << what << ": " << bad << " of " << n << " out of tolerance, max |d| "
                     << max_abs;
 }
