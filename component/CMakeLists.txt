@@ -4,6 +4,7 @@ find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 add_library(anomnovic_component STATIC
   src/image_io.cpp
   src/infer_mae.cpp
+  src/infer_tower.cpp
   src/coco_eval.cpp
   src/eval_command.cpp
   src/localize.cpp

@@ -109,6 +109,7 @@ void add_infer_commands(CLI::App* app, int* exit_code) {
   mae->add_option("--out", args->out, "Output .npy file")->required();
   add_runtime_options(mae, &args->rt);
   mae->callback([args, exit_code] { *exit_code = infer_mae(*args); });
+  add_infer_tower_command(infer, exit_code);
 }
 
 }  // namespace anomnovic::component

@@ -29,6 +29,8 @@ runtime::Expected<ResolvedRuntime> resolve_runtime(const RuntimeOptions& options
 
 // `anomnovic infer mae`: registers the subcommand; the callback sets *exit_code.
 void add_infer_commands(CLI::App* app, int* exit_code);
+// `anomnovic infer tower` (CLIP image tower, infer_tower.cpp): added under `infer`.
+void add_infer_tower_command(CLI::App* infer, int* exit_code);
 
 // `anomnovic eval` (COCO bbox AP, see eval_command.hpp): registers the subcommand.
 void add_eval_command(CLI::App* app, int* exit_code);
