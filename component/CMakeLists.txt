@@ -9,6 +9,7 @@ add_library(anomnovic_component STATIC
   src/eval_command.cpp
   src/localize.cpp
   src/crops.cpp
+  src/detect_command.cpp
 )
 add_library(anomnovic::component ALIAS anomnovic_component)
 target_include_directories(anomnovic_component PUBLIC

@@ -48,10 +48,14 @@ anomnovic_add_test(test_novic_decoder golden golden/test_novic_decoder.cpp)
 target_link_libraries(test_novic_decoder PRIVATE anomnovic_alloc_counter nlohmann_json::nlohmann_json)
 target_compile_definitions(test_novic_decoder PRIVATE
   ANOMNOVIC_NOVIC_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/novic-decoder")
-anomnovic_add_test(test_clip_tower golden golden/test_clip_tower.cpp)
-target_link_libraries(test_clip_tower PRIVATE anomnovic_alloc_counter)
+anomnovic_add_test(test_clip_tower golden golden/test_clip_tower.cpp
+  golden/test_clip_tower_cli.cpp)
+target_link_libraries(test_clip_tower PRIVATE anomnovic_alloc_counter anomnovic::component
+  nlohmann_json::nlohmann_json)
 target_compile_definitions(test_clip_tower PRIVATE
-  ANOMNOVIC_CLIP_VIT_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/clip-vit")
+  ANOMNOVIC_CLIP_VIT_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/clip-vit"
+  ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+add_dependencies(test_clip_tower anomnovic)
 
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 anomnovic_add_test(test_cli unit unit/test_cli_infer.cpp)
@@ -63,6 +67,12 @@ anomnovic_add_test(test_localize unit unit/test_localize.cpp)
 target_link_libraries(test_localize PRIVATE anomnovic::component anomnovic_alloc_counter)
 target_compile_definitions(test_localize PRIVATE
   ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures")
+anomnovic_add_test(test_detect unit unit/test_detect.cpp)
+target_link_libraries(test_detect PRIVATE anomnovic::component ${OpenCV_LIBS}
+  nlohmann_json::nlohmann_json)
+target_include_directories(test_detect SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+target_compile_definitions(test_detect PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+add_dependencies(test_detect anomnovic)
 
 if(ANOMNOVIC_WITH_TORCH)
   # libtorch reference of the MAE (golden test and the bench's libtorch baseline link it).

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "anomnovic/component/cli.hpp"
+#include "anomnovic/component/detect_command.hpp"
 
 namespace {
 
@@ -48,6 +49,7 @@ int main(int argc, char** argv) {
   int exit_code = 0;
   anomnovic::component::add_infer_commands(&app, &exit_code);
   anomnovic::component::add_eval_command(&app, &exit_code);
+  anomnovic::component::add_detect_command(&app, &exit_code);
   app.add_subcommand("bench", "Benchmarks (runs anomnovic-bench): kernels, mae");
   try {
     app.parse(argc, argv);

@@ -1,0 +1,79 @@
+// detect_command.hpp: `anomnovic detect --mae DIR (--image FILE | --images DIR) --out dets.json
+// [--viz DIR] [--max-detections N] [--isa --threads --cpus --placement]` (class-agnostic; see
+// docs/detect.md).
+//
+// Per image: read_rgb -> to_normalized_chw(image_size, config input_mean / input_std) ->
+// MaeModel::run(1) -> Localizer::run(MAE output, MAE input, frame w, h) with the default
+// LocalizeConfig -> one COCO results entry per box: {"image_id", "bbox": [x, y, w, h] in the
+// original image's pixels, "score", "category_id": 1, "noun": "object"} (what `anomnovic eval`'s
+// load_coco_detections reads).
+//
+// Image ids: --image FILE gets id 1; --images DIR takes every regular file of DIR whose name does
+// not start with '.', sorted by name (byte order), ids 1..n over all of them (a file that fails to
+// decode keeps its id, so the others' ids do not depend on it). Next to the output an images
+// list is written, named by replacing a trailing ".json" of --out with ".images.json" (or
+// appending ".images.json"): {"images": [{"id", "file_name", "width", "height"}], "failed":
+// [{"id", "file_name", "error"}]} — its "images" array is the COCO GT "images" section, so a GT
+// file can be matched by file name.
+//
+// --viz DIR: per decoded image, DIR/<stem>.png (DIR/<file name>.png if two files share a stem):
+// the six panels of the paper's Fig. 2 in a 3 x 2 grid (see render_detect_viz).
+//
+// Exit codes: 0 ok; 1 a fatal input or output error (missing / wrong model directory, unreadable
+// --image, --images DIR missing or without files, output not writable; nothing is written
+// except, for an unwritable output, the viz files already made); 2 bad runtime options or
+// arguments (--classifier / --classes: "not available yet"); 3 with --images DIR, some images
+// failed to decode: each is reported on `err` and listed in "failed", the others are processed
+// and written, and the last line is "N images failed". Every file is written via a temporary
+// name renamed into place, so no file is ever partially written.
+#pragma once
+
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "anomnovic/component/cli.hpp"
+#include "anomnovic/component/image_io.hpp"
+#include "anomnovic/component/localize.hpp"
+#include "anomnovic/runtime/mae.hpp"
+#include "anomnovic/runtime/status.hpp"
+
+namespace anomnovic::component {
+
+struct DetectCommandArgs {
+  std::string mae_dir;
+  std::string image;  // exactly one of image / images_dir
+  std::string images_dir;
+  std::string out;
+  std::string viz_dir;  // empty: no visualisation
+  int max_detections = 100;
+  std::string classifier;  // not available yet: rejected
+  std::string classes;     // not available yet: rejected
+  RuntimeOptions rt;
+};
+
+// Returns the exit code (see the header comment); messages go to `err`.
+int run_detect_command(const DetectCommandArgs& args, std::FILE* err);
+
+// "x/dets.json" -> "x/dets.images.json"; "x/out" -> "x/out.images.json".
+std::string detect_images_list_path(const std::string& out);
+
+// Panel width of the visualisation; each panel is the frame scaled to this width (height
+// round(kVizPanelWidth * H / W), at least 1) under a kVizTitleHeight title bar.
+inline constexpr int kVizPanelWidth = 320;
+inline constexpr int kVizTitleHeight = 24;
+
+// The paper's Fig. 2 for one frame, after `loc.run(mae_out, mae_in, image.width, image.height,
+// boxes)`: row 1: input | binary anomaly mask M_a (white; table mask M_t dark grey) | mask-based
+// components' boxes on the input; row 2: reconstruction (MAE channels 0-2 de-normalised with
+// mean / std) | S_r as a JET heat map with the reconstruction components' boxes | the final boxes
+// with "object 0.87" labels. Returns interleaved RGB of size (3 * kVizPanelWidth) x
+// (2 * (panel height + kVizTitleHeight)). Offline code (allocates).
+RgbImage render_detect_viz(const RgbImage& image, const float* mae_out,
+                           const runtime::MaeConfig& config, const Localizer& loc, const Box* boxes,
+                           int n_boxes);
+
+// Registers `anomnovic detect`; the callback sets *exit_code.
+void add_detect_command(CLI::App* app, int* exit_code);
+
+}  // namespace anomnovic::component
