@@ -194,7 +194,7 @@ TEST_F(DetectTest, WritesCocoResultsThatEvalLoadsWithTheBoxOnTheAnomaly) {
   ASSERT_FALSE(viz.empty());
   EXPECT_EQ(viz.cols, 3 * component::kVizPanelWidth);
   EXPECT_EQ(viz.rows, 2 * (240 + component::kVizTitleHeight));
-  EXPECT_EQ(count_entries(dir_ + "/viz"), 1u);  // no temporary left behind
+  EXPECT_EQ(count_entries(dir_ + "/viz"), 1u);                      // no temporary left behind
   if (const char* keep = std::getenv("ANOMNOVIC_TEST_KEEP_VIZ")) {  // to look at it by eye
     fs::copy_file(dir_ + "/viz/frame.png", keep, fs::copy_options::overwrite_existing);
   }
