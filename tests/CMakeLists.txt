@@ -48,10 +48,14 @@ anomnovic_add_test(test_novic_decoder golden golden/test_novic_decoder.cpp)
 target_link_libraries(test_novic_decoder PRIVATE anomnovic_alloc_counter nlohmann_json::nlohmann_json)
 target_compile_definitions(test_novic_decoder PRIVATE
   ANOMNOVIC_NOVIC_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/novic-decoder")
-anomnovic_add_test(test_clip_tower golden golden/test_clip_tower.cpp)
-target_link_libraries(test_clip_tower PRIVATE anomnovic_alloc_counter)
+anomnovic_add_test(test_clip_tower golden golden/test_clip_tower.cpp
+  golden/test_clip_tower_cli.cpp)
+target_link_libraries(test_clip_tower PRIVATE anomnovic_alloc_counter anomnovic::component
+  nlohmann_json::nlohmann_json)
 target_compile_definitions(test_clip_tower PRIVATE
-  ANOMNOVIC_CLIP_VIT_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/clip-vit")
+  ANOMNOVIC_CLIP_VIT_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/clip-vit"
+  ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+add_dependencies(test_clip_tower anomnovic)
 
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 anomnovic_add_test(test_cli unit unit/test_cli_infer.cpp)
