@@ -9,6 +9,7 @@
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -268,6 +269,72 @@ TEST(ClipTower, ConfigErrorsNameTheField) {
   EXPECT_EQ(c->heads(), 4);
   EXPECT_EQ(c->tokens(), 17);
   EXPECT_EQ(c->mlp_width(), 384);
+}
+
+}  // namespace
+
+namespace {
+
+// A random tower with more than 256 tokens (two attention query blocks per head) and GEMM row
+// counts that are not multiples of any tile: batch == one at a time bit for bit, and the best
+// ISA agrees with the scalar ISA (independent kernels; 1e-4 as for the fixtures).
+TEST(ClipTower, RandomLargeGridBatchAndIsaAgreement) {
+  rt::ClipTowerConfig c;
+  c.image_size = 272;  // 17 x 17 patches + class = 290 tokens
+  c.patch_size = 16;
+  c.width = 32;
+  c.head_width = 16;
+  c.layers = 1;
+  c.mlp_ratio = 2.0;
+  c.embed_dim = 8;
+  c.quick_gelu = true;
+  std::mt19937 rng(4242);
+  std::normal_distribution<float> nd(0.0f, 0.2f);
+  const auto specs = rt::clip_tower_tensor_specs(c);
+  std::vector<std::vector<float>> data;
+  std::vector<rt::TensorWrite> tw;
+  for (const auto& s : specs) {
+    std::size_t n = 1;
+    for (auto d : s.shape) n *= static_cast<std::size_t>(d);
+    std::vector<float> v(n);
+    const bool ln_w =
+        s.name.find("ln_") != std::string::npos && s.name.find(".weight") != std::string::npos;
+    for (auto& x : v) x = (ln_w ? 1.0f : 0.0f) + nd(rng);
+    data.push_back(std::move(v));
+  }
+  for (std::size_t i = 0; i < specs.size(); ++i) {
+    tw.push_back({specs[i].name, rt::DType::kF32, specs[i].shape, data[i].data()});
+  }
+  const fs::path path = fs::temp_directory_path() / "anomnovic_test_clip_tower_random.safetensors";
+  ASSERT_TRUE(rt::write_safetensors(path.string(), tw));
+  auto st = rt::SafeTensors::open(path.string());
+  ASSERT_TRUE(st) << st.error().message;
+  auto pool = make_pool(2);
+  const int B = 3;
+  auto best =
+      ClipTower::build(c, *st, *pool, {.isa = anomnovic::kernels::best_isa(), .max_batch = B});
+  auto scalar = ClipTower::build(c, *st, *pool, {.isa = Isa::kScalar, .max_batch = B});
+  ASSERT_TRUE(best) << best.error().message;
+  ASSERT_TRUE(scalar) << scalar.error().message;
+  const std::size_t in = (*best)->input_floats_per_item();
+  std::vector<float> images(in * B);
+  std::normal_distribution<float> px(0.0f, 1.0f);
+  for (auto& x : images) x = px(rng);
+  std::memcpy((*best)->input(), images.data(), sizeof(float) * images.size());
+  std::memcpy((*scalar)->input(), images.data(), sizeof(float) * images.size());
+  (*best)->run(B);
+  (*scalar)->run(B);
+  const std::size_t F = static_cast<std::size_t>(c.embed_dim);
+  const std::vector<float> batched((*best)->output(), (*best)->output() + F * B);
+  expect_close("best vs scalar", (*best)->output(),
+               std::vector<float>((*scalar)->output(), (*scalar)->output() + F * B), F * B);
+  for (int i = 0; i < B; ++i) {
+    std::memcpy((*best)->input(), images.data() + in * i, sizeof(float) * in);
+    (*best)->run(1);
+    EXPECT_EQ(std::memcmp((*best)->output(), batched.data() + F * i, sizeof(float) * F), 0)
+        << "item " << i;
+  }
+  fs::remove(path);
 }
 
 }  // namespace
