@@ -116,6 +116,7 @@ struct BadConfigCase {
   std::string edit_from;
   std::string edit_to;
   std::string expected_message;
+  friend void PrintTo(const BadConfigCase& c, std::ostream* os) { *os << c.expected_message; }
 };
 
 class MaeConfigErrorTest : public ::testing::TestWithParam<BadConfigCase> {};
@@ -147,7 +148,10 @@ INSTANTIATE_TEST_SUITE_P(
         BadConfigCase{"\"mae_vit\"", "\"clip_vit\"", "expected \"mae_vit\", got \"clip_vit\""},
         BadConfigCase{"\"image_size\": 32", "\"image_size\": \"32\"",
                       "field 'image_size': expected an integer, got \"32\""},
-        BadConfigCase{"{", "[", "not valid JSON"}));
+        BadConfigCase{"{", "[", "not valid JSON"}),
+    [](const ::testing::TestParamInfo<BadConfigCase>& info) {
+      return "case" + std::to_string(info.index);
+    });
 
 // ---- loading -----------------------------------------------------------------------------
 
