@@ -17,6 +17,7 @@ option(ANOMNOVIC_BUILD_BENCH "Build the benchmarks (anomnovic-bench)" ON)
 option(ANOMNOVIC_WITH_TORCH "Use libtorch for reference tests and the bench baseline" ON)
 option(ANOMNOVIC_SANITIZE "Build with AddressSanitizer and UndefinedBehaviorSanitizer" OFF)
 option(ANOMNOVIC_FATAL_WARNINGS "Treat warnings as errors" OFF)
+option(ANOMNOVIC_WITH_DDS "Build the DDS parts (fastddsgen-generated ROS 2 types, QoS, tests)" ON)
 
 set(ANOMNOVIC_WARNINGS -Wall -Wextra -Wpedantic -Wshadow -Wno-unused-parameter)
 if(ANOMNOVIC_FATAL_WARNINGS)
@@ -39,9 +40,25 @@ if(ANOMNOVIC_WITH_TORCH)
   endif()
 endif()
 
+if(ANOMNOVIC_WITH_DDS)
+  find_program(ANOMNOVIC_FASTDDSGEN fastddsgen)
+  find_package(fastcdr QUIET)
+  find_package(fastrtps QUIET)
+  if(NOT ANOMNOVIC_FASTDDSGEN OR NOT fastcdr_FOUND OR NOT fastrtps_FOUND)
+    message(FATAL_ERROR "ANOMNOVIC_WITH_DDS=ON needs fastddsgen and Fast DDS (fastrtps, fastcdr): "
+      "fastddsgen='${ANOMNOVIC_FASTDDSGEN}' fastrtps_FOUND=${fastrtps_FOUND} "
+      "fastcdr_FOUND=${fastcdr_FOUND}. Install them (tools/install-deps.sh: libfastrtps-dev "
+      "fastddsgen) or configure with -DANOMNOVIC_WITH_DDS=OFF.")
+  endif()
+endif()
+
 add_subdirectory(kernels)
 add_subdirectory(runtime)
 add_subdirectory(component)
+add_subdirectory(idl)
+if(ANOMNOVIC_WITH_DDS)
+  add_subdirectory(qos)
+endif()
 if(ANOMNOVIC_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)

@@ -12,6 +12,7 @@ packages=(
   libtorch-dev   # reference tests and the bench baseline only; the runtime never links it
   python3-torch python3-numpy   # tools/convert_mae_checkpoint.py (MAE training checkpoint -> model dir)
   clang-format
+  libfastrtps-dev fastddsgen   # DDS: Fast DDS 2.9 and the IDL code generator (ANOMNOVIC_WITH_DDS)
 )
 sudo=""
 if [ "$(id -u)" -ne 0 ]; then sudo="sudo"; fi
