@@ -86,6 +86,24 @@ if(ANOMNOVIC_WITH_TORCH)
     nlohmann_json::nlohmann_json)
   anomnovic_add_test(test_mae_golden golden golden/test_mae_golden.cpp)
   target_link_libraries(test_mae_golden PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})
+  # tools/convert_mae_checkpoint.py needs a python3 that imports torch (Debian python3-torch);
+  # the one on PATH may be another interpreter (e.g. pyenv), so the system one is tried too.
+  set(ANOMNOVIC_TORCH_PYTHON "")
+  find_program(ANOMNOVIC_PATH_PYTHON3 python3)
+  foreach(py ${ANOMNOVIC_PATH_PYTHON3} /usr/bin/python3)
+    if(NOT ANOMNOVIC_TORCH_PYTHON AND EXISTS "${py}")
+      execute_process(COMMAND "${py}" -c "import torch, numpy" RESULT_VARIABLE py_rc
+        OUTPUT_QUIET ERROR_QUIET)
+      if(py_rc EQUAL 0)
+        set(ANOMNOVIC_TORCH_PYTHON "${py}")
+      endif()
+    endif()
+  endforeach()
+  anomnovic_add_test(test_mae_convert golden golden/test_mae_convert.cpp)
+  target_link_libraries(test_mae_convert PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})
+  target_compile_definitions(test_mae_convert PRIVATE
+    ANOMNOVIC_TORCH_PYTHON="${ANOMNOVIC_TORCH_PYTHON}"
+    ANOMNOVIC_CONVERTER_PATH="${PROJECT_SOURCE_DIR}/tools/convert_mae_checkpoint.py")
 endif()
 
 # libFuzzer target for the safetensors reader (clang only; off by default). The reader's
