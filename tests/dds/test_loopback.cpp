@@ -174,6 +174,54 @@ TEST(DdsQos, LoadProfilesReportsMissingFileAndProfile) {
   EXPECT_NE(e3.find(std::string(anomnovic::qos::kCameraReader)), std::string::npos) << e3;
 }
 
+// The default participant profile (SHM + UDPv4, 4 MiB) is accepted by Fast DDS.
+TEST(DdsQos, DefaultParticipantProfileCreatesAParticipant) {
+  load_once();
+  auto* f = dds::DomainParticipantFactory::get_instance();
+  dds::DomainParticipant* p =
+      f->create_participant_with_profile(domain_id(), std::string(anomnovic::qos::kParticipant));
+  ASSERT_NE(p, nullptr);
+  EXPECT_EQ(f->delete_participant(p), ReturnCode_t::RETCODE_OK);
+}
+
+// Our own message survives CDR serialize -> deserialize through its generated type support.
+TEST(DdsTypes, AnomalyDetectionsRoundTrip) {
+  anomnovic_msgs::msg::AnomalyDetections in;
+  in.header().stamp().sec(12);
+  in.header().stamp().nanosec(34u);
+  in.header().frame_id("cam");
+  in.image_width(1280);
+  in.image_height(720);
+  for (int k = 0; k < 3; ++k) {
+    anomnovic_msgs::msg::AnomalyDetection d;
+    d.bbox().center().position().x(10.0 * k);
+    d.bbox().center().position().y(5.0 + k);
+    d.bbox().size_x(20.0);
+    d.bbox().size_y(30.0 + k);
+    d.noun(k == 0 ? "banana" : (k == 1 ? "screwdriver" : ""));
+    d.novic_log_prob(-0.5f * k);
+    d.anomaly_score(0.9f - 0.1f * k);
+    d.score(0.25f * k);
+    in.detections().push_back(d);
+  }
+  in.preprocess_ms(1.5f);
+  in.mae_ms(20.25f);
+  in.localize_ms(2.0f);
+  in.crops_ms(0.75f);
+  in.classify_ms(30.5f);
+  in.total_ms(55.0f);
+
+  anomnovic_msgs::msg::AnomalyDetectionsPubSubType type;
+  eprosima::fastrtps::rtps::SerializedPayload_t payload(type.getSerializedSizeProvider(&in)());
+  ASSERT_TRUE(type.serialize(&in, &payload));
+  EXPECT_EQ(payload.encapsulation, CDR_LE);  // XCDR1 little endian, what ROS 2 rmws send
+  anomnovic_msgs::msg::AnomalyDetections out;
+  ASSERT_TRUE(type.deserialize(&payload, &out));
+  EXPECT_TRUE(out == in);
+  EXPECT_EQ(out.detections()[1].noun(), "screwdriver");
+  EXPECT_EQ(out.classify_ms(), 30.5f);
+}
+
 sensor_msgs::msg::Image make_image(std::uint32_t rows, std::uint32_t cols, std::int32_t sec,
                                    std::uint32_t seed) {
   sensor_msgs::msg::Image img;
