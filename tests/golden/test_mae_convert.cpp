@@ -29,15 +29,18 @@ struct RunResult {
   std::string output;
 };
 
-RunResult run_converter(const std::string& args) {
-  const std::string cmd =
-      std::string(ANOMNOVIC_TORCH_PYTHON) + " " + ANOMNOVIC_CONVERTER_PATH + " " + args + " 2>&1";
+RunResult run_python(const std::string& args) {
+  const std::string cmd = std::string(ANOMNOVIC_TORCH_PYTHON) + " " + args + " 2>&1";
   FILE* p = popen(cmd.c_str(), "r");
   std::string out;
   char buf[512];
   while (p != nullptr && std::fgets(buf, sizeof(buf), p) != nullptr) out += buf;
   const int status = p != nullptr ? pclose(p) : -1;
   return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+}
+
+RunResult run_converter(const std::string& args) {
+  return run_python(std::string(ANOMNOVIC_CONVERTER_PATH) + " " + args);
 }
 
 // {'model': named parameters, 'optimizer': {}, 'epoch': 399} as a torch pickle.
@@ -143,8 +146,16 @@ TEST_F(MaeConvertTest, RefusesAnUnrecognisedKeyAndWritesNothing) {
   EXPECT_NE(r.output.find("head.weight"), std::string::npos) << r.output;
   EXPECT_FALSE(fs::exists(dir_ + "/model"));
 
-  // The same checkpoint without the extra key converts; heads from the flags.
+  // The same checkpoint without the extra key, re-saved by Python's torch.save with an
+  // argparse.Namespace 'args' and a 'scaler' as main_pretrain.py writes them, converts; heads
+  // from the flags.
   write_checkpoint(*ref, dir_ + "/ok.pth");
+  const RunResult resave = run_python(
+      "-c \"import argparse, sys, torch; c = torch.load(sys.argv[1]); "
+      "c['args'] = argparse.Namespace(model='mae_vit_base_patch16', mask_ratio=0.75); "
+      "c['scaler'] = {'scale': 65536.0}; torch.save(c, sys.argv[1])\" " +
+      dir_ + "/ok.pth");
+  ASSERT_EQ(resave.exit_code, 0) << resave.output;
   const RunResult ok = run_converter(dir_ + "/ok.pth --out " + dir_ +
                                      "/model --enc-heads 1 "
                                      "--dec-heads 1");
