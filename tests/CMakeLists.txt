@@ -130,5 +130,6 @@ if(ANOMNOVIC_WITH_DDS)
   anomnovic_add_test(test_dds_loopback dds dds/test_loopback.cpp)
   target_link_libraries(test_dds_loopback PRIVATE anomnovic::idl anomnovic::qos)
   target_compile_definitions(test_dds_loopback PRIVATE
-    ANOMNOVIC_QOS_PROFILES_FILE="${ANOMNOVIC_QOS_PROFILES_FILE}")
+    ANOMNOVIC_QOS_PROFILES_FILE="${ANOMNOVIC_QOS_PROFILES_FILE}"
+    ANOMNOVIC_SECURITY_SCRIPT="${PROJECT_SOURCE_DIR}/tools/make_dds_security.sh")
 endif()

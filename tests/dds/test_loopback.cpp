@@ -9,6 +9,7 @@
 #include <chrono>
 #include <cstdint>
 #include <cstdio>
+#include <cstdlib>
 #include <fastdds/dds/domain/DomainParticipant.hpp>
 #include <fastdds/dds/domain/DomainParticipantFactory.hpp>
 #include <fastdds/dds/publisher/DataWriter.hpp>
@@ -18,6 +19,7 @@
 #include <fastdds/dds/subscriber/Subscriber.hpp>
 #include <fastdds/dds/topic/Topic.hpp>
 #include <fastdds/dds/topic/TypeSupport.hpp>
+#include <filesystem>
 #include <fstream>
 #include <memory>
 #include <random>
@@ -411,6 +413,91 @@ TEST(DdsLoopback, DetectionsReachRosDefaultReader) {
       EXPECT_EQ(d.results()[0].pose().covariance()[i], 0.5 * i + k) << "covariance " << i;
     }
   }
+}
+
+// DDS Security (PKI-DH, Access-Permissions, AES-GCM-GMAC) with tools/make_dds_security.sh:
+// two identities of one CA exchange detections; an unsecured participant never matches.
+TEST(DdsSecurity, SecuredPeersExchangeAndUnsecuredIsShutOut) {
+  if (std::system("command -v openssl >/dev/null 2>&1") != 0) {
+    GTEST_SKIP() << "openssl not found: cannot make certificates";
+  }
+  load_once();
+  char tmpl[] = "/tmp/anomnovic_dds_sec_XXXXXX";
+  ASSERT_NE(mkdtemp(tmpl), nullptr);
+  const std::string dir = tmpl;
+  struct RemoveDir {  // keys and certificates go away even when an assertion fails
+    std::string path;
+    ~RemoveDir() { std::filesystem::remove_all(path); }
+  } remove_dir{dir};
+  const std::string cmd =
+      std::string(ANOMNOVIC_SECURITY_SCRIPT) + " " + dir + " anomnovic peer > /dev/null";
+  ASSERT_EQ(std::system(cmd.c_str()), 0) << cmd;
+  const std::string secure_us = std::string(anomnovic::qos::kParticipantSecurePrefix) + "anomnovic";
+  const std::string secure_peer = std::string(anomnovic::qos::kParticipantSecurePrefix) + "peer";
+  const std::array<anomnovic::qos::ProfileRef, 2> required = {
+      {{secure_us, anomnovic::qos::ProfileKind::kParticipantProfile},
+       {secure_peer, anomnovic::qos::ProfileKind::kParticipantProfile}}};
+  ASSERT_EQ(anomnovic::qos::load_profiles(dir + "/security_profiles.xml", required), "");
+
+  auto* f = dds::DomainParticipantFactory::get_instance();
+  dds::DomainParticipant* pw = f->create_participant_with_profile(domain_id(), secure_us);
+  dds::DomainParticipant* pr = f->create_participant_with_profile(domain_id(), secure_peer);
+  ASSERT_NE(pw, nullptr) << "secure participant creation failed (see Fast DDS log)";
+  ASSERT_NE(pr, nullptr);
+  Node plain;  // unsecured loopback participant
+  ASSERT_NE(plain.participant, nullptr);
+
+  auto make_topic = [](dds::DomainParticipant* p) {
+    dds::TypeSupport t(new vision_msgs::msg::Detection2DArrayPubSubType());
+    EXPECT_EQ(t.register_type(p), ReturnCode_t::RETCODE_OK);
+    return p->create_topic("rt/anomnovic/detections", t.get_type_name(), dds::TOPIC_QOS_DEFAULT);
+  };
+  dds::Topic* tw = make_topic(pw);
+  dds::Topic* tr = make_topic(pr);
+  dds::Topic* tp =
+      plain.topic("/anomnovic/detections",
+                  dds::TypeSupport(new vision_msgs::msg::Detection2DArrayPubSubType()));
+  ASSERT_NE(tw, nullptr);
+  ASSERT_NE(tr, nullptr);
+  ASSERT_NE(tp, nullptr);
+  dds::Publisher* pub = pw->create_publisher(dds::PUBLISHER_QOS_DEFAULT);
+  dds::Subscriber* sub = pr->create_subscriber(dds::SUBSCRIBER_QOS_DEFAULT);
+  dds::DataWriter* w =
+      pub->create_datawriter_with_profile(tw, std::string(anomnovic::qos::kDetectionsWriter));
+  dds::DataReaderQos rq = sub->get_default_datareader_qos();
+  rq.reliability().kind = dds::RELIABLE_RELIABILITY_QOS;
+  rq.durability().kind = dds::VOLATILE_DURABILITY_QOS;
+  rq.history().kind = dds::KEEP_LAST_HISTORY_QOS;
+  rq.history().depth = 10;
+  dds::DataReader* r = sub->create_datareader(tr, rq);
+  dds::DataReaderQos prq = plain.subscriber->get_default_datareader_qos();
+  prq.reliability().kind = dds::BEST_EFFORT_RELIABILITY_QOS;  // requests the least
+  dds::DataReader* rp = plain.subscriber->create_datareader(tp, prq);
+  ASSERT_NE(w, nullptr);
+  ASSERT_NE(r, nullptr);
+  ASSERT_NE(rp, nullptr);
+  ASSERT_TRUE(wait_matched(w, r)) << "secured peers did not match";
+
+  vision_msgs::msg::Detection2DArray msg;
+  msg.header().stamp().sec(5);
+  msg.header().frame_id("secure");
+  ASSERT_TRUE(w->write(&msg));
+  ASSERT_TRUE(r->wait_for_unread_message(eprosima::fastrtps::Duration_t(10, 0)));
+  vision_msgs::msg::Detection2DArray got;
+  dds::SampleInfo info;
+  ASSERT_EQ(r->take_next_sample(&got, &info), ReturnCode_t::RETCODE_OK);
+  EXPECT_EQ(got.header().frame_id(), "secure");
+
+  // The unsecured reader has had the whole handshake time to match; give it 2 s more.
+  std::this_thread::sleep_for(2s);
+  dds::SubscriptionMatchedStatus ps;
+  rp->get_subscription_matched_status(ps);
+  EXPECT_EQ(ps.total_count, 0) << "an unsecured reader matched the secured writer";
+
+  pw->delete_contained_entities();
+  pr->delete_contained_entities();
+  f->delete_participant(pw);
+  f->delete_participant(pr);
 }
 
 }  // namespace

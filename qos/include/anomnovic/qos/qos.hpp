@@ -15,6 +15,10 @@ inline constexpr std::string_view kParticipantLoopback = "anomnovic_participant_
 inline constexpr std::string_view kCameraReader = "anomnovic_camera_reader";
 inline constexpr std::string_view kDetectionsWriter = "anomnovic_detections_writer";
 inline constexpr std::string_view kDiagnosticsWriter = "anomnovic_diagnostics_writer";
+// DDS Security participant profiles are generated per identity NAME by
+// tools/make_dds_security.sh OUTDIR NAME... into OUTDIR/security_profiles.xml, named
+// kParticipantSecurePrefix + NAME (UDPv4 loopback only). Not in profiles.xml: they hold paths.
+inline constexpr std::string_view kParticipantSecurePrefix = "anomnovic_participant_secure_";
 
 enum class ProfileKind { kParticipantProfile, kDataReaderProfile, kDataWriterProfile };
 struct ProfileRef {
