@@ -188,6 +188,13 @@ TEST_F(DetectTest, WritesCocoResultsThatEvalLoadsWithTheBoxOnTheAnomaly) {
   EXPECT_NEAR(top.bbox[1] + top.bbox[3], 30, 1.5);
   const auto res = component::evaluate_coco(*gt, *dets, {.use_cats = false});
   EXPECT_DOUBLE_EQ(res.stats[1], 1.0);  // AP50: the top box matches the only GT
+  // And the `anomnovic eval` executable reads the same files.
+  const RunResult ev =
+      run_cli("eval --gt " + dir_ + "/gt.json --dets " + out + " --class-agnostic");
+  EXPECT_EQ(ev.exit_code, 0) << ev.output;
+  EXPECT_NE(ev.output.find("IoU=0.50      | area=   all | maxDets=100 ] = 1.000"),
+            std::string::npos)
+      << ev.output;
 
   // --viz: one PNG, 3 x 2 panels of 320 x round(320 * 48 / 64) = 240 under 24 px titles.
   const cv::Mat viz = cv::imread(dir_ + "/viz/frame.png", cv::IMREAD_COLOR);
