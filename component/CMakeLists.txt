@@ -5,6 +5,7 @@ add_library(anomnovic_component STATIC
   src/image_io.cpp
   src/infer_mae.cpp
   src/infer_tower.cpp
+  src/infer_decoder.cpp
   src/coco_eval.cpp
   src/eval_command.cpp
   src/localize.cpp

@@ -73,6 +73,12 @@ target_link_libraries(test_detect PRIVATE anomnovic::component ${OpenCV_LIBS}
 target_include_directories(test_detect SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_compile_definitions(test_detect PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
 add_dependencies(test_detect anomnovic)
+anomnovic_add_test(test_infer_decoder golden unit/test_infer_decoder.cpp)
+target_link_libraries(test_infer_decoder PRIVATE nlohmann_json::nlohmann_json)
+target_compile_definitions(test_infer_decoder PRIVATE
+  ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures"
+  ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+add_dependencies(test_infer_decoder anomnovic)
 
 if(ANOMNOVIC_WITH_TORCH)
   # libtorch reference of the MAE (golden test and the bench's libtorch baseline link it).

@@ -110,6 +110,7 @@ void add_infer_commands(CLI::App* app, int* exit_code) {
   add_runtime_options(mae, &args->rt);
   mae->callback([args, exit_code] { *exit_code = infer_mae(*args); });
   add_infer_tower_command(infer, exit_code);
+  add_infer_decoder_command(infer, exit_code);
 }
 
 }  // namespace anomnovic::component

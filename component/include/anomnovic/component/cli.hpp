@@ -31,6 +31,8 @@ runtime::Expected<ResolvedRuntime> resolve_runtime(const RuntimeOptions& options
 void add_infer_commands(CLI::App* app, int* exit_code);
 // `anomnovic infer tower` (CLIP image tower, infer_tower.cpp): added under `infer`.
 void add_infer_tower_command(CLI::App* infer, int* exit_code);
+// `anomnovic infer decoder` (NOVIC token decoder on embeddings, infer_decoder.cpp): under `infer`.
+void add_infer_decoder_command(CLI::App* infer, int* exit_code);
 
 // `anomnovic eval` (COCO bbox AP, see eval_command.hpp): registers the subcommand.
 void add_eval_command(CLI::App* app, int* exit_code);
