@@ -14,6 +14,7 @@
 #include <cstring>
 
 #include "../src/json_config.hpp"
+#include "vit_builder.hpp"
 
 namespace anomnovic::runtime {
 namespace {
@@ -64,52 +65,6 @@ const NodeOps L2NormalizeNode::kOps = {l2_tiles, l2_tile};
 
 // ---- parameters -----------------------------------------------------------------------------
 
-struct ParamEntry {
-  enum Kind { kCopy, kPackNt, kPackNn } kind;
-  std::string name;
-  std::vector<std::int64_t> shape;
-  int n = 0;  // GEMM: output features
-  int k = 0;  // GEMM: input features
-  std::size_t offset = 0;
-};
-
-class ParamLayout {
- public:
-  explicit ParamLayout(const KernelTable& t) : table_(t) {}
-  std::size_t copy(const std::string& name, std::vector<std::int64_t> shape) {
-    std::size_t count = 1;
-    for (auto d : shape) count *= static_cast<std::size_t>(d);
-    return add({ParamEntry::kCopy, name, std::move(shape), 0, 0, plan_.add<float>(count)});
-  }
-  // nn.Linear layout [n, k] (also conv1 [n, c, p, p], which is row-major [n, c*p*p] in
-  // patchify's (c, ky, kx) order).
-  std::size_t linear(const std::string& name, std::vector<std::int64_t> shape, int n, int k) {
-    return add({ParamEntry::kPackNt, name, std::move(shape), n, k,
-                plan_.add<float>(table_.gemm_packed_floats(n, k))});
-  }
-  // Used as x @ B with B [k, n].
-  std::size_t matmul_nn(const std::string& name, int k, int n) {
-    return add({ParamEntry::kPackNn,
-                name,
-                {k, n},
-                n,
-                k,
-                plan_.add<float>(table_.gemm_packed_floats(n, k))});
-  }
-  std::size_t extra(std::size_t floats) { return plan_.add<float>(floats); }
-  const std::vector<ParamEntry>& entries() const { return entries_; }
-  std::size_t total_bytes() const { return plan_.total_bytes(); }
-
- private:
-  std::size_t add(ParamEntry e) {
-    entries_.push_back(e);
-    return e.offset;
-  }
-  const KernelTable& table_;
-  ArenaPlan plan_;
-  std::vector<ParamEntry> entries_;
-};
-
 struct BlockOffsets {
   std::size_t ln1_w, ln1_b, qkv_w, qkv_b, out_w, out_b, ln2_w, ln2_b, fc_w, fc_b, proj_w, proj_b;
 };
@@ -118,7 +73,7 @@ std::string block_prefix(int i) {
   return "visual.transformer.resblocks." + std::to_string(i) + ".";
 }
 
-BlockOffsets plan_block(ParamLayout& L, const std::string& pre, int d, int mlp) {
+BlockOffsets plan_block(vit::ParamLayout& L, const std::string& pre, int d, int mlp) {
   BlockOffsets b{};
   b.ln1_w = L.copy(pre + "ln_1.weight", {d});
   b.ln1_b = L.copy(pre + "ln_1.bias", {d});
@@ -135,127 +90,22 @@ BlockOffsets plan_block(ParamLayout& L, const std::string& pre, int d, int mlp) 
   return b;
 }
 
-struct Work {
-  float* x;     // residual stream [B*T, W]
-  float* h;     // normed [B*T, W]
-  float* qkv;   // [B*T, 3W]
-  float* attn;  // [B*T, W]
-  float* mlp;   // [B*T, mlp]
-};
-
-struct Builder {
-  const KernelTable& t;
-  Graph& g;
-  float* scratch;
-  std::size_t scratch_stride;
-  float eps;
-  int tokens;
-  int max_batch;
-  float* packed_a;
-
-  void gemm(const std::string& name, const float* a, int lda, const float* w, const float* bias,
-            float* c, int ldc, int n, int k, Activation act, const float* residual) {
-    auto pack = std::make_unique<PackANode>();
-    pack->table = &t;
-    pack->a = a;
-    pack->lda = lda;
-    pack->rows_per_item = tokens;
-    pack->k = k;
-    pack->packed = packed_a;
-    g.add_node(name + ".pack_a", std::move(pack));
-    auto node = std::make_unique<GemmNode>();
-    node->table = &t;
-    node->p.packed_a = packed_a;
-    node->p.m = tokens;
-    node->p.n = n;
-    node->p.k = k;
-    node->p.a = a;
-    node->p.lda = lda;
-    node->p.packed_b = w;
-    node->p.bias = bias;
-    node->p.residual = residual;
-    node->p.ldr = residual != nullptr ? ldc : 0;
-    node->p.c = c;
-    node->p.ldc = ldc;
-    node->p.act = act;
-    node->rows_scale_with_batch = true;
-    choose_gemm_tiles(t, tokens * max_batch, n, &node->tile_m, &node->tile_n);
-    node->scratch = scratch;
-    node->scratch_stride = scratch_stride;
-    g.add_node(name, std::move(node));
-  }
-
-  // A GEMM applied to each item separately (m rows per item, A rows ld apart, items
-  // a_item_stride apart); `shared_residual` is the same for every item.
-  void item_gemm(const std::string& name, int m, int n, int k, const float* a, int lda,
-                 std::ptrdiff_t a_item_stride, const float* w, const float* bias,
-                 const float* shared_residual, float* c, int ldc, std::ptrdiff_t c_item_stride) {
-    auto node = std::make_unique<GemmNode>();
-    node->table = &t;
-    node->p.m = m;
-    node->p.n = n;
-    node->p.k = k;
-    node->p.a = a;
-    node->p.lda = lda;
-    node->p.packed_b = w;
-    node->p.bias = bias;
-    node->p.residual = shared_residual;
-    node->p.ldr = shared_residual != nullptr ? ldc : 0;
-    node->p.c = c;
-    node->p.ldc = ldc;
-    node->rows_scale_with_batch = false;
-    node->a_item_stride = a_item_stride;
-    node->c_item_stride = c_item_stride;
-    node->residual_item_stride = 0;
-    choose_gemm_tiles(t, m, n, &node->tile_m, &node->tile_n);
-    node->scratch = scratch;
-    node->scratch_stride = scratch_stride;
-    g.add_node(name, std::move(node));
-  }
-
-  void layer_norm(const std::string& name, const float* x, float* y, int d, const float* w,
-                  const float* b) {
-    auto node = std::make_unique<LayerNormNode>();
-    node->table = &t;
-    node->x = x;
-    node->ldx = d;
-    node->y = y;
-    node->ldy = d;
-    node->rows_per_item = tokens;
-    node->cols = d;
-    node->gamma = w;
-    node->beta = b;
-    node->eps = eps;
-    node->tile_rows = 16;
-    g.add_node(name, std::move(node));
-  }
-
-  void block(const std::string& name, const BlockOffsets& o, float* params, const Work& wk, int d,
-             int heads, int mlp, int q_block, Activation act) {
-    auto P = [&](std::size_t off) { return params + off / sizeof(float); };
-    layer_norm(name + ".ln_1", wk.x, wk.h, d, P(o.ln1_w), P(o.ln1_b));
-    gemm(name + ".attn.in_proj", wk.h, d, P(o.qkv_w), P(o.qkv_b), wk.qkv, 3 * d, 3 * d, d,
+// One open_clip ResidualAttentionBlock: x += out_proj(attn(ln_1(x)));
+// x += c_proj(act(c_fc(ln_2(x)))).
+void add_block(vit::GraphBuilder& b, const std::string& name, const BlockOffsets& o, float* params,
+               const vit::Work& wk, int d, int heads, int mlp, int q_block, Activation act) {
+  auto P = [&](std::size_t off) { return params + off / sizeof(float); };
+  b.layer_norm(name + ".ln_1", wk.x, wk.h, d, P(o.ln1_w), P(o.ln1_b));
+  b.gemm(name + ".attn.in_proj", wk.h, d, P(o.qkv_w), P(o.qkv_b), wk.qkv, 3 * d, 3 * d, d,
          Activation::kNone, nullptr);
-    auto at = std::make_unique<AttentionNode>();
-    at->table = &t;
-    at->qkv = wk.qkv;
-    at->out = wk.attn;
-    at->n = tokens;
-    at->heads = heads;
-    at->head_dim = d / heads;
-    at->q_block = q_block;
-    at->scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(d / heads)));
-    at->scratch = scratch;
-    at->scratch_stride = scratch_stride;
-    g.add_node(name + ".attn", std::move(at));
-    gemm(name + ".attn.out_proj", wk.attn, d, P(o.out_w), P(o.out_b), wk.x, d, d, d,
+  b.attention(name + ".attn", wk, d, heads, q_block);
+  b.gemm(name + ".attn.out_proj", wk.attn, d, P(o.out_w), P(o.out_b), wk.x, d, d, d,
          Activation::kNone, wk.x);
-    layer_norm(name + ".ln_2", wk.x, wk.h, d, P(o.ln2_w), P(o.ln2_b));
-    gemm(name + ".mlp.c_fc", wk.h, d, P(o.fc_w), P(o.fc_b), wk.mlp, mlp, mlp, d, act, nullptr);
-    gemm(name + ".mlp.c_proj", wk.mlp, mlp, P(o.proj_w), P(o.proj_b), wk.x, d, d, mlp,
+  b.layer_norm(name + ".ln_2", wk.x, wk.h, d, P(o.ln2_w), P(o.ln2_b));
+  b.gemm(name + ".mlp.c_fc", wk.h, d, P(o.fc_w), P(o.fc_b), wk.mlp, mlp, mlp, d, act, nullptr);
+  b.gemm(name + ".mlp.c_proj", wk.mlp, mlp, P(o.proj_w), P(o.proj_b), wk.x, d, d, mlp,
          Activation::kNone, wk.x);
-  }
-};
+}
 
 // Reads an optional boolean; records an error in r if present and not a boolean.
 bool optional_bool(json_config::Reader& r, const nlohmann::json& obj, const std::string& key,
@@ -420,7 +270,7 @@ Expected<std::unique_ptr<ClipTower>> ClipTower::build(const ClipTowerConfig& c,
   const Activation act = c.quick_gelu ? Activation::kQuickGelu : Activation::kGelu;
 
   // ---- parameters ----------------------------------------------------------------------
-  ParamLayout L(t);
+  vit::ParamLayout L(t);
   const std::size_t o_cls = L.copy("visual.class_embedding", {d});
   const std::size_t o_pos = L.copy("visual.positional_embedding", {T, d});
   const std::size_t o_conv = L.linear("visual.conv1.weight", {d, 3, p, p}, d, patch_k);
@@ -438,23 +288,7 @@ Expected<std::unique_ptr<ClipTower>> ClipTower::build(const ClipTowerConfig& c,
   m->max_batch_ = B;
   if (auto r = m->params_.allocate(L.total_bytes()); !r) return r.error();
   float* params = m->params_.as<float>();
-  std::vector<float> tmp;
-  for (const ParamEntry& e : L.entries()) {
-    std::size_t count = 1;
-    for (auto dim : e.shape) count *= static_cast<std::size_t>(dim);
-    float* dst = params + e.offset / sizeof(float);
-    if (e.kind == ParamEntry::kCopy) {
-      if (auto r = st.read_f32(e.name, e.shape, dst); !r) return r.error();
-      continue;
-    }
-    tmp.resize(count);
-    if (auto r = st.read_f32(e.name, e.shape, tmp.data()); !r) return r.error();
-    if (e.kind == ParamEntry::kPackNt) {
-      t.gemm_pack_nt(tmp.data(), e.n, e.k, e.k, dst);
-    } else {
-      t.gemm_pack_nn(tmp.data(), e.k, e.n, e.n, dst);
-    }
-  }
+  if (auto r = vit::load_params(L, st, t, params); !r) return r.error();
   auto P_ = [&](std::size_t off) { return params + off / sizeof(float); };
   for (int i = 0; i < d; ++i) P_(o_cls_row)[i] = P_(o_cls)[i] + P_(o_pos)[i];
 
@@ -504,8 +338,9 @@ Expected<std::unique_ptr<ClipTower>> ClipTower::build(const ClipTowerConfig& c,
   }
 
   Graph& g = m->graph_;
-  Builder b{t, g, A.at<float>(a_scratch), scratch_stride, static_cast<float>(c.layer_norm_eps),
-            T, B, A.at<float>(a_packed_a)};
+  vit::GraphBuilder b{
+      t, g, A.at<float>(a_scratch), scratch_stride, static_cast<float>(c.layer_norm_eps),
+      T, B, A.at<float>(a_packed_a)};
   auto tap = [&](const std::string& name, float* dst) {
     auto cp = std::make_unique<CopyItemsNode>();
     cp->src = A.at<float>(a_x);
@@ -536,11 +371,11 @@ Expected<std::unique_ptr<ClipTower>> ClipTower::build(const ClipTowerConfig& c,
   b.layer_norm("ln_pre", A.at<float>(a_h), A.at<float>(a_x), d, P_(o_pre_w), P_(o_pre_b));
   if (options.debug_taps) tap("tap.ln_pre", m->tap_ln_pre_);
 
-  Work wk{A.at<float>(a_x), A.at<float>(a_h), A.at<float>(a_qkv), A.at<float>(a_attn),
-          A.at<float>(a_mlp)};
+  vit::Work wk{A.at<float>(a_x), A.at<float>(a_h), A.at<float>(a_qkv), A.at<float>(a_attn),
+               A.at<float>(a_mlp)};
   for (int i = 0; i < c.layers; ++i) {
-    b.block("resblocks." + std::to_string(i), blocks[i], params, wk, d, c.heads(), mlp, q_block,
-            act);
+    add_block(b, "resblocks." + std::to_string(i), blocks[i], params, wk, d, c.heads(), mlp,
+              q_block, act);
     if (options.debug_taps) {
       tap("tap.block" + std::to_string(i), m->tap_blocks_ + m->block_tap_stride_ * i);
     }

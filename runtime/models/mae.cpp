@@ -12,6 +12,7 @@
 #include <fstream>
 
 #include "../src/json_config.hpp"
+#include "vit_builder.hpp"
 
 namespace anomnovic::runtime {
 namespace {
@@ -21,69 +22,24 @@ using kernels::KernelTable;
 
 std::size_t round_up16(std::size_t n) { return (n + 15) / 16 * 16; }
 
-struct ParamEntry {
-  enum Kind { kCopy, kPackNt, kPatchWeight } kind;
-  std::string name;
-  std::vector<std::int64_t> shape;
-  int n = 0;  // GEMM: output features
-  int k = 0;  // GEMM: input features
-  std::size_t offset = 0;
-};
-
-class ParamLayout {
- public:
-  explicit ParamLayout(const KernelTable& t) : table_(t) {}
-  std::size_t copy(const std::string& name, std::vector<std::int64_t> shape) {
-    std::size_t count = 1;
-    for (auto d : shape) count *= static_cast<std::size_t>(d);
-    ParamEntry e{ParamEntry::kCopy, name, std::move(shape), 0, 0, plan_.add<float>(count)};
-    entries_.push_back(e);
-    return e.offset;
-  }
-  std::size_t linear(const std::string& name, int n, int k) {
-    ParamEntry e{
-        ParamEntry::kPackNt, name, {n, k}, n, k, plan_.add<float>(table_.gemm_packed_floats(n, k))};
-    entries_.push_back(e);
-    return e.offset;
-  }
-  std::size_t conv_patch(const std::string& name, int n, int c, int p) {
-    ParamEntry e{ParamEntry::kPatchWeight,
-                 name,
-                 {n, c, p, p},
-                 n,
-                 c * p * p,
-                 plan_.add<float>(table_.gemm_packed_floats(n, c * p * p))};
-    entries_.push_back(e);
-    return e.offset;
-  }
-  std::size_t extra(std::size_t floats) { return plan_.add<float>(floats); }
-  const std::vector<ParamEntry>& entries() const { return entries_; }
-  std::size_t total_bytes() const { return plan_.total_bytes(); }
-
- private:
-  const KernelTable& table_;
-  ArenaPlan plan_;
-  std::vector<ParamEntry> entries_;
-};
-
 struct BlockOffsets {
   std::size_t norm1_w, norm1_b, qkv_w, qkv_b, proj_w, proj_b, norm2_w, norm2_b, fc1_w, fc1_b, fc2_w,
       fc2_b;
 };
 
-BlockOffsets plan_block(ParamLayout& L, const std::string& prefix, int d, int mlp) {
+BlockOffsets plan_block(vit::ParamLayout& L, const std::string& prefix, int d, int mlp) {
   BlockOffsets b{};
   b.norm1_w = L.copy(prefix + "norm1.weight", {d});
   b.norm1_b = L.copy(prefix + "norm1.bias", {d});
-  b.qkv_w = L.linear(prefix + "attn.qkv.weight", 3 * d, d);
+  b.qkv_w = L.linear(prefix + "attn.qkv.weight", {3 * d, d}, 3 * d, d);
   b.qkv_b = L.copy(prefix + "attn.qkv.bias", {3 * d});
-  b.proj_w = L.linear(prefix + "attn.proj.weight", d, d);
+  b.proj_w = L.linear(prefix + "attn.proj.weight", {d, d}, d, d);
   b.proj_b = L.copy(prefix + "attn.proj.bias", {d});
   b.norm2_w = L.copy(prefix + "norm2.weight", {d});
   b.norm2_b = L.copy(prefix + "norm2.bias", {d});
-  b.fc1_w = L.linear(prefix + "mlp.fc1.weight", mlp, d);
+  b.fc1_w = L.linear(prefix + "mlp.fc1.weight", {mlp, d}, mlp, d);
   b.fc1_b = L.copy(prefix + "mlp.fc1.bias", {mlp});
-  b.fc2_w = L.linear(prefix + "mlp.fc2.weight", d, mlp);
+  b.fc2_w = L.linear(prefix + "mlp.fc2.weight", {d, mlp}, d, mlp);
   b.fc2_b = L.copy(prefix + "mlp.fc2.bias", {d});
   return b;
 }
@@ -103,134 +59,22 @@ void add_block_specs(std::vector<TensorSpec>& s, const std::string& prefix, int 
   s.push_back({prefix + "mlp.fc2.bias", {d}});
 }
 
-// Buffers shared by the encoder and decoder blocks (sized for the wider of the two).
-struct Work {
-  float* x;     // residual stream [B*T, d]
-  float* h;     // normed [B*T, d]
-  float* qkv;   // [B*T, 3d]
-  float* attn;  // [B*T, d]
-  float* mlp;   // [B*T, mlp]
-};
-
-struct Builder {
-  const KernelTable& t;
-  Graph& g;
-  float* scratch;
-  std::size_t scratch_stride;
-  float eps;
-  int tokens;
-  int max_batch;
-  float* packed_a;  // shared A-pack buffer, sized for the largest token GEMM
-
-  void gemm(const std::string& name, const float* a, int lda, const float* w, const float* bias,
-            float* c, int ldc, int n, int k, Activation act, const float* residual) {
-    auto pack = std::make_unique<PackANode>();
-    pack->table = &t;
-    pack->a = a;
-    pack->lda = lda;
-    pack->rows_per_item = tokens;
-    pack->k = k;
-    pack->packed = packed_a;
-    g.add_node(name + ".pack_a", std::move(pack));
-    auto node = std::make_unique<GemmNode>();
-    node->table = &t;
-    node->p.packed_a = packed_a;
-    node->p.m = tokens;
-    node->p.n = n;
-    node->p.k = k;
-    node->p.a = a;
-    node->p.lda = lda;
-    node->p.packed_b = w;
-    node->p.bias = bias;
-    node->p.residual = residual;
-    node->p.ldr = residual != nullptr ? ldc : 0;
-    node->p.c = c;
-    node->p.ldc = ldc;
-    node->p.act = act;
-    node->rows_scale_with_batch = true;
-    choose_gemm_tiles(t, tokens * max_batch, n, &node->tile_m, &node->tile_n);
-    node->scratch = scratch;
-    node->scratch_stride = scratch_stride;
-    g.add_node(name, std::move(node));
-  }
-
-  // A GEMM applied to each batch item separately (m rows per item): for row offsets inside an
-  // item (skip the CLS row) and a residual shared by all items (positional tables).
-  struct ItemOperand {
-    const float* ptr;
-    int ld;
-    std::ptrdiff_t item_stride;
-  };
-  void item_gemm(const std::string& name, int m, int n, int k, ItemOperand a, const float* w,
-                 const float* bias, const float* shared_residual, float* c, int ldc,
-                 std::ptrdiff_t c_item_stride) {
-    auto node = std::make_unique<GemmNode>();
-    node->table = &t;
-    node->p.m = m;
-    node->p.n = n;
-    node->p.k = k;
-    node->p.a = a.ptr;
-    node->p.lda = a.ld;
-    node->p.packed_b = w;
-    node->p.bias = bias;
-    node->p.residual = shared_residual;
-    node->p.ldr = shared_residual != nullptr ? ldc : 0;
-    node->p.c = c;
-    node->p.ldc = ldc;
-    node->rows_scale_with_batch = false;
-    node->a_item_stride = a.item_stride;
-    node->c_item_stride = c_item_stride;
-    node->residual_item_stride = 0;
-    choose_gemm_tiles(t, m, n, &node->tile_m, &node->tile_n);
-    node->scratch = scratch;
-    node->scratch_stride = scratch_stride;
-    g.add_node(name, std::move(node));
-  }
-
-  void layer_norm(const std::string& name, const float* x, float* y, int d, const float* w,
-                  const float* b) {
-    auto node = std::make_unique<LayerNormNode>();
-    node->table = &t;
-    node->x = x;
-    node->ldx = d;
-    node->y = y;
-    node->ldy = d;
-    node->rows_per_item = tokens;
-    node->cols = d;
-    node->gamma = w;
-    node->beta = b;
-    node->eps = eps;
-    node->tile_rows = 16;
-    g.add_node(name, std::move(node));
-  }
-
-  void block(const std::string& name, const BlockOffsets& o, float* params, const Work& wk, int d,
-             int heads, int mlp, int q_block) {
-    auto P = [&](std::size_t off) { return params + off / sizeof(float); };
-    layer_norm(name + ".norm1", wk.x, wk.h, d, P(o.norm1_w), P(o.norm1_b));
-    gemm(name + ".attn.qkv", wk.h, d, P(o.qkv_w), P(o.qkv_b), wk.qkv, 3 * d, 3 * d, d,
+// One timm-0.3.2 block: x += proj(attn(norm1(x))); x += fc2(gelu(fc1(norm2(x)))).
+void add_block(vit::GraphBuilder& b, const std::string& name, const BlockOffsets& o, float* params,
+               const vit::Work& wk, int d, int heads, int mlp, int q_block) {
+  auto P = [&](std::size_t off) { return params + off / sizeof(float); };
+  b.layer_norm(name + ".norm1", wk.x, wk.h, d, P(o.norm1_w), P(o.norm1_b));
+  b.gemm(name + ".attn.qkv", wk.h, d, P(o.qkv_w), P(o.qkv_b), wk.qkv, 3 * d, 3 * d, d,
          Activation::kNone, nullptr);
-    auto at = std::make_unique<AttentionNode>();
-    at->table = &t;
-    at->qkv = wk.qkv;
-    at->out = wk.attn;
-    at->n = tokens;
-    at->heads = heads;
-    at->head_dim = d / heads;
-    at->q_block = q_block;
-    at->scale = static_cast<float>(1.0 / std::sqrt(static_cast<double>(d / heads)));
-    at->scratch = scratch;
-    at->scratch_stride = scratch_stride;
-    g.add_node(name + ".attn", std::move(at));
-    gemm(name + ".attn.proj", wk.attn, d, P(o.proj_w), P(o.proj_b), wk.x, d, d, d,
+  b.attention(name + ".attn", wk, d, heads, q_block);
+  b.gemm(name + ".attn.proj", wk.attn, d, P(o.proj_w), P(o.proj_b), wk.x, d, d, d,
          Activation::kNone, wk.x);
-    layer_norm(name + ".norm2", wk.x, wk.h, d, P(o.norm2_w), P(o.norm2_b));
-    gemm(name + ".mlp.fc1", wk.h, d, P(o.fc1_w), P(o.fc1_b), wk.mlp, mlp, mlp, d, Activation::kGelu,
+  b.layer_norm(name + ".norm2", wk.x, wk.h, d, P(o.norm2_w), P(o.norm2_b));
+  b.gemm(name + ".mlp.fc1", wk.h, d, P(o.fc1_w), P(o.fc1_b), wk.mlp, mlp, mlp, d, Activation::kGelu,
          nullptr);
-    gemm(name + ".mlp.fc2", wk.mlp, mlp, P(o.fc2_w), P(o.fc2_b), wk.x, d, d, mlp, Activation::kNone,
+  b.gemm(name + ".mlp.fc2", wk.mlp, mlp, P(o.fc2_w), P(o.fc2_b), wk.x, d, d, mlp, Activation::kNone,
          wk.x);
-  }
-};
+}
 
 }  // namespace
 
@@ -391,10 +235,11 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   const int patch_k = c.in_channels * p * p;
 
   // ---- parameters: one buffer, packed GEMM weights in the kernel's layout ----------------
-  ParamLayout L(t);
+  vit::ParamLayout L(t);
   const std::size_t o_cls = L.copy("cls_token", {1, 1, d});
   const std::size_t o_pos = L.copy("pos_embed", {1, T, d});
-  const std::size_t o_pe_w = L.conv_patch("patch_embed.proj.weight", d, c.in_channels, p);
+  const std::size_t o_pe_w =
+      L.linear("patch_embed.proj.weight", {d, c.in_channels, p, p}, d, patch_k);
   const std::size_t o_pe_b = L.copy("patch_embed.proj.bias", {d});
   std::vector<BlockOffsets> enc, dec;
   for (int i = 0; i < c.enc_depth; ++i) {
@@ -402,7 +247,7 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   }
   const std::size_t o_norm_w = L.copy("norm.weight", {d});
   const std::size_t o_norm_b = L.copy("norm.bias", {d});
-  const std::size_t o_de_w = L.linear("decoder_embed.weight", dd, d);
+  const std::size_t o_de_w = L.linear("decoder_embed.weight", {dd, d}, dd, d);
   const std::size_t o_de_b = L.copy("decoder_embed.bias", {dd});
   const std::size_t o_dpos = L.copy("decoder_pos_embed", {1, T, dd});
   for (int i = 0; i < c.dec_depth; ++i) {
@@ -410,7 +255,7 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   }
   const std::size_t o_dnorm_w = L.copy("decoder_norm.weight", {dd});
   const std::size_t o_dnorm_b = L.copy("decoder_norm.bias", {dd});
-  const std::size_t o_pred_w = L.linear("decoder_pred.weight", pred_n, dd);
+  const std::size_t o_pred_w = L.linear("decoder_pred.weight", {pred_n, dd}, pred_n, dd);
   const std::size_t o_pred_b = L.copy("decoder_pred.bias", {pred_n});
   const std::size_t o_cls_row = L.extra(static_cast<std::size_t>(d));
 
@@ -419,20 +264,7 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   m->max_batch_ = options.max_batch;
   if (auto r = m->params_.allocate(L.total_bytes()); !r) return r.error();
   float* params = m->params_.as<float>();
-  std::vector<float> tmp;
-  for (const ParamEntry& e : L.entries()) {
-    std::size_t count = 1;
-    for (auto dim : e.shape) count *= static_cast<std::size_t>(dim);
-    float* dst = params + e.offset / sizeof(float);
-    if (e.kind == ParamEntry::kCopy) {
-      if (auto r = st.read_f32(e.name, e.shape, dst); !r) return r.error();
-      continue;
-    }
-    tmp.resize(count);
-    if (auto r = st.read_f32(e.name, e.shape, tmp.data()); !r) return r.error();
-    // conv weight [n, c, p, p] is row-major [n, c*p*p] in patchify's (c, ky, kx) order.
-    t.gemm_pack_nt(tmp.data(), e.n, e.k, e.k, dst);
-  }
+  if (auto r = vit::load_params(L, st, t, params); !r) return r.error();
   auto P_ = [&](std::size_t off) { return params + off / sizeof(float); };
   for (int i = 0; i < d; ++i) P_(o_cls_row)[i] = P_(o_cls)[i] + P_(o_pos)[i];
 
@@ -476,8 +308,9 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   m->output_ = A.at<float>(a_out);
 
   Graph& g = m->graph_;
-  Builder b{t, g, A.at<float>(a_scratch), scratch_stride, static_cast<float>(c.layer_norm_eps),
-            T, B, A.at<float>(a_packed_a)};
+  vit::GraphBuilder b{
+      t, g, A.at<float>(a_scratch), scratch_stride, static_cast<float>(c.layer_norm_eps),
+      T, B, A.at<float>(a_packed_a)};
 
   // patch embedding
   auto pf = std::make_unique<PatchifyNode>();
@@ -491,9 +324,9 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   g.add_node("patchify", std::move(pf));
 
   // patch rows -> x rows 1..T-1 of each item, + pos_embed[1:]
-  b.item_gemm("patch_embed", P, d, patch_k,
-              {A.at<float>(a_patch), patch_k, std::ptrdiff_t{P} * patch_k}, P_(o_pe_w), P_(o_pe_b),
-              P_(o_pos) + d, A.at<float>(a_x) + d, d, std::ptrdiff_t{T} * d);
+  b.item_gemm("patch_embed", P, d, patch_k, A.at<float>(a_patch), patch_k,
+              std::ptrdiff_t{P} * patch_k, P_(o_pe_w), P_(o_pe_b), P_(o_pos) + d,
+              A.at<float>(a_x) + d, d, std::ptrdiff_t{T} * d);
 
   auto cls = std::make_unique<SetRowNode>();
   cls->src = P_(o_cls_row);
@@ -502,28 +335,28 @@ Expected<std::unique_ptr<MaeModel>> MaeModel::build(const MaeConfig& c, const Sa
   cls->item_stride = static_cast<std::ptrdiff_t>(T) * d;
   g.add_node("cls_token", std::move(cls));
 
-  Work enc_work{A.at<float>(a_x), A.at<float>(a_h), A.at<float>(a_qkv), A.at<float>(a_attn),
-                A.at<float>(a_mlp)};
+  vit::Work enc_work{A.at<float>(a_x), A.at<float>(a_h), A.at<float>(a_qkv), A.at<float>(a_attn),
+                     A.at<float>(a_mlp)};
   for (int i = 0; i < c.enc_depth; ++i) {
-    b.block("blocks." + std::to_string(i), enc[i], params, enc_work, d, c.enc_heads, c.enc_mlp(),
-            q_block);
+    add_block(b, "blocks." + std::to_string(i), enc[i], params, enc_work, d, c.enc_heads,
+              c.enc_mlp(), q_block);
   }
   b.layer_norm("norm", A.at<float>(a_x), A.at<float>(a_h), d, P_(o_norm_w), P_(o_norm_b));
 
-  b.item_gemm("decoder_embed", T, dd, d, {A.at<float>(a_h), d, std::ptrdiff_t{T} * d}, P_(o_de_w),
+  b.item_gemm("decoder_embed", T, dd, d, A.at<float>(a_h), d, std::ptrdiff_t{T} * d, P_(o_de_w),
               P_(o_de_b), P_(o_dpos), A.at<float>(a_y), dd, std::ptrdiff_t{T} * dd);
 
-  Work dec_work{A.at<float>(a_y), A.at<float>(a_h), A.at<float>(a_qkv), A.at<float>(a_attn),
-                A.at<float>(a_mlp)};
+  vit::Work dec_work{A.at<float>(a_y), A.at<float>(a_h), A.at<float>(a_qkv), A.at<float>(a_attn),
+                     A.at<float>(a_mlp)};
   for (int i = 0; i < c.dec_depth; ++i) {
-    b.block("decoder_blocks." + std::to_string(i), dec[i], params, dec_work, dd, c.dec_heads,
-            c.dec_mlp(), q_block);
+    add_block(b, "decoder_blocks." + std::to_string(i), dec[i], params, dec_work, dd, c.dec_heads,
+              c.dec_mlp(), q_block);
   }
   b.layer_norm("decoder_norm", A.at<float>(a_y), A.at<float>(a_h), dd, P_(o_dnorm_w),
                P_(o_dnorm_b));
 
   // rows 1..T-1 (the CLS row is dropped) -> per-patch predictions
-  b.item_gemm("decoder_pred", P, pred_n, dd, {A.at<float>(a_h) + dd, dd, std::ptrdiff_t{T} * dd},
+  b.item_gemm("decoder_pred", P, pred_n, dd, A.at<float>(a_h) + dd, dd, std::ptrdiff_t{T} * dd,
               P_(o_pred_w), P_(o_pred_b), nullptr, A.at<float>(a_pred), pred_n,
               std::ptrdiff_t{P} * pred_n);
 

@@ -84,8 +84,8 @@ TEST_P(MaeGoldenTest, PaperConfigurationMatchesLibtorch) {
 INSTANTIATE_TEST_SUITE_P(Isas, MaeGoldenTest,
                          ::testing::Values(kernels::Isa::kScalar, kernels::Isa::kAvx2,
                                            kernels::Isa::kAvx512),
-                         [](const auto& info) {
-                           return std::string(kernels::to_string(info.param));
+                         [](const auto& param_info) {
+                           return std::string(kernels::to_string(param_info.param));
                          });
 
 }  // namespace

@@ -76,7 +76,9 @@ TEST_P(GemmPackedATest, PrepackedAIsBitIdenticalToPerCallPacking) {
 
 INSTANTIATE_TEST_SUITE_P(AllIsas, GemmPackedATest,
                          ::testing::Values(Isa::kScalar, Isa::kAvx2, Isa::kAvx512),
-                         [](const auto& info) { return std::string(to_string(info.param)); });
+                         [](const auto& param_info) {
+                           return std::string(to_string(param_info.param));
+                         });
 
 }  // namespace
 }  // namespace anomnovic::kernels

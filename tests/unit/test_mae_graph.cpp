@@ -149,8 +149,8 @@ INSTANTIATE_TEST_SUITE_P(
         BadConfigCase{"\"image_size\": 32", "\"image_size\": \"32\"",
                       "field 'image_size': expected an integer, got \"32\""},
         BadConfigCase{"{", "[", "not valid JSON"}),
-    [](const ::testing::TestParamInfo<BadConfigCase>& info) {
-      return "case" + std::to_string(info.index);
+    [](const ::testing::TestParamInfo<BadConfigCase>& param_info) {
+      return "case" + std::to_string(param_info.index);
     });
 
 // ---- loading -----------------------------------------------------------------------------
@@ -248,8 +248,8 @@ TEST_P(MaeIsaTest, AgreesWithTheScalarReferencePath) {
 
 INSTANTIATE_TEST_SUITE_P(AllIsas, MaeIsaTest,
                          ::testing::Values(Isa::kScalar, Isa::kAvx2, Isa::kAvx512),
-                         [](const auto& info) {
-                           return std::string(kernels::to_string(info.param));
+                         [](const auto& param_info) {
+                           return std::string(kernels::to_string(param_info.param));
                          });
 
 TEST(MaeBatchTest, EachBatchItemEqualsItsBatchOneResult) {
