@@ -113,6 +113,28 @@ struct GraphBuilder {
   int max_batch;
   float* packed_a;  // shared A-pack buffer, sized for the largest token GEMM
 
+  // The fields every GEMM node shares: operands, epilogue inputs, scratch.
+  std::unique_ptr<GemmNode> new_gemm(int m, int n, int k, const float* a, int lda, const float* w,
+                                     const float* bias, const float* residual, float* c,
+                                     int ldc) const {
+    auto node = std::make_unique<GemmNode>();
+    node->table = &t;
+    node->p.m = m;
+    node->p.n = n;
+    node->p.k = k;
+    node->p.a = a;
+    node->p.lda = lda;
+    node->p.packed_b = w;
+    node->p.bias = bias;
+    node->p.residual = residual;
+    node->p.ldr = residual != nullptr ? ldc : 0;
+    node->p.c = c;
+    node->p.ldc = ldc;
+    node->scratch = scratch;
+    node->scratch_stride = scratch_stride;
+    return node;
+  }
+
   // c = act(a W^T + bias) + residual over all items' tokens at once (rows scale with the
   // batch); A is packed once by a PackANode and shared by the GEMM's column tiles.
   void gemm(const std::string& name, const float* a, int lda, const float* w, const float* bias,
@@ -125,25 +147,11 @@ struct GraphBuilder {
     pack->k = k;
     pack->packed = packed_a;
     g.add_node(name + ".pack_a", std::move(pack));
-    auto node = std::make_unique<GemmNode>();
-    node->table = &t;
+    auto node = new_gemm(tokens, n, k, a, lda, w, bias, residual, c, ldc);
     node->p.packed_a = packed_a;
-    node->p.m = tokens;
-    node->p.n = n;
-    node->p.k = k;
-    node->p.a = a;
-    node->p.lda = lda;
-    node->p.packed_b = w;
-    node->p.bias = bias;
-    node->p.residual = residual;
-    node->p.ldr = residual != nullptr ? ldc : 0;
-    node->p.c = c;
-    node->p.ldc = ldc;
     node->p.act = act;
     node->rows_scale_with_batch = true;
     choose_gemm_tiles(t, tokens * max_batch, n, &node->tile_m, &node->tile_n);
-    node->scratch = scratch;
-    node->scratch_stride = scratch_stride;
     g.add_node(name, std::move(node));
   }
 
@@ -153,26 +161,12 @@ struct GraphBuilder {
   void item_gemm(const std::string& name, int m, int n, int k, const float* a, int lda,
                  std::ptrdiff_t a_item_stride, const float* w, const float* bias,
                  const float* shared_residual, float* c, int ldc, std::ptrdiff_t c_item_stride) {
-    auto node = std::make_unique<GemmNode>();
-    node->table = &t;
-    node->p.m = m;
-    node->p.n = n;
-    node->p.k = k;
-    node->p.a = a;
-    node->p.lda = lda;
-    node->p.packed_b = w;
-    node->p.bias = bias;
-    node->p.residual = shared_residual;
-    node->p.ldr = shared_residual != nullptr ? ldc : 0;
-    node->p.c = c;
-    node->p.ldc = ldc;
+    auto node = new_gemm(m, n, k, a, lda, w, bias, shared_residual, c, ldc);
     node->rows_scale_with_batch = false;
     node->a_item_stride = a_item_stride;
     node->c_item_stride = c_item_stride;
     node->residual_item_stride = 0;
     choose_gemm_tiles(t, m, n, &node->tile_m, &node->tile_n);
-    node->scratch = scratch;
-    node->scratch_stride = scratch_stride;
     g.add_node(name, std::move(node));
   }
 

@@ -17,6 +17,7 @@
 #include <string>
 
 #include "anomnovic/runtime/mae.hpp"
+#include "run_command.hpp"
 #include "torch_mae.hpp"
 
 namespace anomnovic {
@@ -24,19 +25,10 @@ namespace {
 
 namespace fs = std::filesystem;
 
-struct RunResult {
-  int exit_code;
-  std::string output;
-};
+using testing::RunResult;
 
 RunResult run_python(const std::string& args) {
-  const std::string cmd = std::string(ANOMNOVIC_TORCH_PYTHON) + " " + args + " 2>&1";
-  FILE* p = popen(cmd.c_str(), "r");
-  std::string out;
-  char buf[512];
-  while (p != nullptr && std::fgets(buf, sizeof(buf), p) != nullptr) out += buf;
-  const int status = p != nullptr ? pclose(p) : -1;
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+  return testing::run_command(std::string(ANOMNOVIC_TORCH_PYTHON) + " " + args);
 }
 
 RunResult run_converter(const std::string& args) {

@@ -25,25 +25,17 @@
 #include "anomnovic/runtime/mae.hpp"
 #include "anomnovic/runtime/safetensors.hpp"
 #include "random_mae.hpp"
+#include "run_command.hpp"
 
 namespace anomnovic {
 namespace {
 
 namespace fs = std::filesystem;
 
-struct RunResult {
-  int exit_code;
-  std::string output;
-};
+using testing::RunResult;
 
 RunResult run_cli(const std::string& args) {
-  const std::string cmd = std::string(ANOMNOVIC_CLI_PATH) + " " + args + " 2>&1";
-  FILE* p = popen(cmd.c_str(), "r");
-  std::string out;
-  char buf[512];
-  while (p != nullptr && std::fgets(buf, sizeof(buf), p) != nullptr) out += buf;
-  const int status = p != nullptr ? pclose(p) : -1;
-  return {WIFEXITED(status) ? WEXITSTATUS(status) : -1, out};
+  return testing::run_command(std::string(ANOMNOVIC_CLI_PATH) + " " + args);
 }
 
 // Rewrites dir/model.safetensors with decoder_pred set as described at the top.
