@@ -59,10 +59,11 @@ add_subdirectory(idl)
 if(ANOMNOVIC_WITH_DDS)
   add_subdirectory(qos)
 endif()
+add_subdirectory(training)  # anomnovic-train, and the libtorch MAE the tests and bench use
 if(ANOMNOVIC_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
 endif()
 if(ANOMNOVIC_BUILD_BENCH)
-  add_subdirectory(bench)  # after tests: it reuses the libtorch reference MAE defined there
+  add_subdirectory(bench)
 endif()

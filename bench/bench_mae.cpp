@@ -36,7 +36,7 @@
 #include <torch/torch.h>
 
 #include "anomnovic/runtime/safetensors.hpp"
-#include "torch_mae.hpp"
+#include "anomnovic/training/torch_mae.hpp"
 #endif
 
 namespace anomnovic::bench {
@@ -85,8 +85,8 @@ std::string node_kind(const std::string& name) {
 }
 
 #ifdef ANOMNOVIC_BENCH_WITH_TORCH
-testing::MaeConfig to_torch_config(const runtime::MaeConfig& c) {
-  testing::MaeConfig t;
+training::MaeConfig to_torch_config(const runtime::MaeConfig& c) {
+  training::MaeConfig t;
   t.image_size = c.image_size;
   t.patch_size = c.patch_size;
   t.in_channels = c.in_channels;
@@ -105,7 +105,7 @@ testing::MaeConfig to_torch_config(const runtime::MaeConfig& c) {
 }
 
 // Copies every tensor of dir/model.safetensors into the module's parameter of that name.
-runtime::Result load_into_torch(testing::TorchMae& m, const std::string& dir) {
+runtime::Result load_into_torch(training::TorchMae& m, const std::string& dir) {
   auto st = runtime::SafeTensors::open(dir + "/model.safetensors");
   if (!st) return st.error();
   torch::NoGradGuard no_grad;
@@ -217,10 +217,10 @@ int run(const Args& a) {
   with_torch = a.baseline == "libtorch";
   torch::set_num_threads(a.threads);
   torch::NoGradGuard no_grad;
-  std::shared_ptr<testing::TorchMae> tm;
+  std::shared_ptr<training::TorchMae> tm;
   torch::Tensor tx;
   if (with_torch) {
-    tm = std::make_shared<testing::TorchMae>(to_torch_config(cfg), 1);
+    tm = std::make_shared<training::TorchMae>(to_torch_config(cfg), 1);
     tm->eval();
     if (auto r = load_into_torch(*tm, dir); !r) {
       std::fprintf(stderr, "anomnovic bench mae: libtorch baseline: %s\n",

@@ -18,7 +18,7 @@
 
 #include "anomnovic/runtime/mae.hpp"
 #include "run_command.hpp"
-#include "torch_mae.hpp"
+#include "anomnovic/training/torch_mae.hpp"
 
 namespace anomnovic {
 namespace {
@@ -36,7 +36,7 @@ RunResult run_converter(const std::string& args) {
 }
 
 // {'model': named parameters, 'optimizer': {}, 'epoch': 399} as a torch pickle.
-void write_checkpoint(const testing::TorchMae& m, const std::string& path,
+void write_checkpoint(const training::TorchMae& m, const std::string& path,
                       const std::string& extra_key = "") {
   c10::Dict<std::string, at::Tensor> sd;
   for (const auto& p : m.named_parameters()) sd.insert(p.key(), p.value().detach().clone());
@@ -71,8 +71,8 @@ class MaeConvertTest : public ::testing::Test {
 TEST_F(MaeConvertTest, PaperSizeCheckpointConvertsToTheSameModel) {
   torch::set_num_threads(1);
   torch::NoGradGuard no_grad;
-  testing::MaeConfig tc;  // paper configuration: heads 12 / 16 = the converter's defaults
-  auto ref = std::make_shared<testing::TorchMae>(tc, /*seed=*/4242);
+  training::MaeConfig tc;  // paper configuration: heads 12 / 16 = the converter's defaults
+  auto ref = std::make_shared<training::TorchMae>(tc, /*seed=*/4242);
   ref->eval();
   write_checkpoint(*ref, dir_ + "/checkpoint-399.pth");
   const RunResult r = run_converter(dir_ + "/checkpoint-399.pth --out " + dir_ + "/model");
@@ -122,7 +122,7 @@ TEST_F(MaeConvertTest, PaperSizeCheckpointConvertsToTheSameModel) {
 }
 
 TEST_F(MaeConvertTest, RefusesAnUnrecognisedKeyAndWritesNothing) {
-  testing::MaeConfig tc;
+  training::MaeConfig tc;
   tc.image_size = 32;
   tc.patch_size = 8;
   tc.enc_width = 64;
@@ -131,7 +131,7 @@ TEST_F(MaeConvertTest, RefusesAnUnrecognisedKeyAndWritesNothing) {
   tc.dec_width = 32;
   tc.dec_depth = 1;
   tc.dec_heads = 1;
-  auto ref = std::make_shared<testing::TorchMae>(tc, /*seed=*/1);
+  auto ref = std::make_shared<training::TorchMae>(tc, /*seed=*/1);
   write_checkpoint(*ref, dir_ + "/ckpt.pth", "head.weight");
   const RunResult r = run_converter(dir_ + "/ckpt.pth --out " + dir_ + "/model");
   EXPECT_EQ(r.exit_code, 1) << r.output;

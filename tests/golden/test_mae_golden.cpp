@@ -10,7 +10,7 @@
 #include <filesystem>
 
 #include "anomnovic/runtime/mae.hpp"
-#include "torch_mae.hpp"
+#include "anomnovic/training/torch_mae.hpp"
 
 namespace anomnovic {
 namespace {
@@ -45,10 +45,10 @@ TEST_P(MaeGoldenTest, PaperConfigurationMatchesLibtorch) {
   const std::string dir =
       (std::filesystem::temp_directory_path() / ("anomnovic_golden_" + std::to_string(getpid())))
           .string();
-  testing::MaeConfig tc;  // paper configuration
-  auto ref = std::make_shared<testing::TorchMae>(tc, /*seed=*/20261213);
+  training::MaeConfig tc;  // paper configuration
+  auto ref = std::make_shared<training::TorchMae>(tc, /*seed=*/20261213);
   ref->eval();
-  ASSERT_TRUE(testing::export_mae(*ref, tc, dir));
+  ASSERT_TRUE(training::export_mae(*ref, tc, dir));
 
   torch::manual_seed(7);
   const torch::Tensor x = torch::randn({2, 3, 224, 224});

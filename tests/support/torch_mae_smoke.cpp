@@ -20,9 +20,10 @@
 #include <vector>
 
 #include "anomnovic/runtime/safetensors.hpp"
-#include "torch_mae.hpp"
+#include "anomnovic/training/torch_mae.hpp"
 
 namespace anomnovic::testing {
+using namespace anomnovic::training;  // TorchMae, MaeConfig, export_mae, ...
 namespace {
 
 using Shape = std::vector<std::int64_t>;

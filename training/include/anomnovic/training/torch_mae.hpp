@@ -45,7 +45,7 @@ class LinearImpl;
 class LayerNormImpl;
 }  // namespace torch::nn
 
-namespace anomnovic::testing {
+namespace anomnovic::training {
 
 struct MaeConfig {
   int image_size = 224, patch_size = 16, in_channels = 3, out_channels = 5;
@@ -60,6 +60,10 @@ class MaeBlock;       // timm 0.3.2 Block (defined in torch_mae.cpp)
 class MaePatchEmbed;  // PatchEmbed: a Conv2d named "proj"
 }  // namespace detail
 
+// kPerturbed: MAE's init plus perturbations (tests: no path is trivial); kMae: exactly MAE's
+// _init_weights (Linear bias 0, LayerNorm 1 / 0), the starting point for training.
+enum class MaeInit { kPerturbed, kMae };
+
 class TorchMae : public torch::nn::Module {
  public:
   // Builds the model and initialises it deterministically from seed, with a private CPU
@@ -70,18 +74,25 @@ class TorchMae : public torch::nn::Module {
   // every Linear/Conv bias += N(0, 0.02), LayerNorm weight = 1 + N(0, 0.1), LayerNorm
   // bias = N(0, 0.05). The sin-cos tables are not perturbed.
   // Requires image_size % patch_size == 0, widths divisible by heads and by 4.
-  TorchMae(const MaeConfig& cfg, std::uint64_t seed);
+  TorchMae(const MaeConfig& cfg, std::uint64_t seed, MaeInit init = MaeInit::kPerturbed);
 
   // x: [B, in_channels, image_size, image_size] float32 -> [B, out_channels, H, W].
   torch::Tensor forward(const torch::Tensor& x);
   // Same up to decoder_pred, CLS row dropped: [B, L, p*p*out_channels].
   torch::Tensor forward_tokens(const torch::Tensor& x);
+  // Training forward with MAE's random masking (models_mae.random_masking): per sample, the
+  // L - floor(L * mask_ratio) tokens with the lowest U(0,1) noise from `gen` are encoded; the
+  // decoder sees mask_token in the other positions (unshuffled), then decoder_pos_embed.
+  // mask_ratio 0 is exactly forward(). Returns [B, out_channels, H, W].
+  torch::Tensor forward_masked(const torch::Tensor& x, double mask_ratio, at::Generator& gen);
 
   const MaeConfig& config() const noexcept { return cfg_; }
   // Number of scalar parameters (sum of numel over named_parameters()).
   std::int64_t parameter_count() const;
 
  private:
+  torch::Tensor encode_patches(const torch::Tensor& x);  // patch embed + pos, no CLS
+  torch::Tensor decode(torch::Tensor t);                 // encoder output (with CLS) -> tokens
   MaeConfig cfg_;
   torch::Tensor cls_token_, pos_embed_, mask_token_, decoder_pos_embed_;
   std::shared_ptr<detail::MaePatchEmbed> patch_embed_;
@@ -110,4 +121,4 @@ torch::Tensor patchify(const torch::Tensor& image, int patch_size);
 anomnovic::runtime::Result export_mae(const TorchMae& m, const MaeConfig& cfg,
                                       const std::string& dir);
 
-}  // namespace anomnovic::testing
+}  // namespace anomnovic::training

@@ -1,5 +1,5 @@
 // torch_mae.cpp: libtorch reference of the AnomNOVIC MAE (see torch_mae.hpp).
-#include "torch_mae.hpp"
+#include "anomnovic/training/torch_mae.hpp"
 
 #include <ATen/CPUGeneratorImpl.h>
 #include <torch/torch.h>
@@ -16,7 +16,7 @@
 
 #include "anomnovic/runtime/safetensors.hpp"
 
-namespace anomnovic::testing {
+namespace anomnovic::training {
 namespace detail {
 
 // timm 0.3.2 Attention (qkv_bias=True): names "qkv", "proj".
@@ -192,7 +192,7 @@ torch::Tensor patchify(const torch::Tensor& image, int patch_size) {
       .reshape({b, g * g, p * p * c});
 }
 
-TorchMae::TorchMae(const MaeConfig& cfg, std::uint64_t seed) : cfg_(cfg) {
+TorchMae::TorchMae(const MaeConfig& cfg, std::uint64_t seed, MaeInit init) : cfg_(cfg) {
   TORCH_CHECK(cfg.patch_size > 0 && cfg.image_size % cfg.patch_size == 0, "TorchMae: image_size ",
               cfg.image_size, " not divisible by patch_size ", cfg.patch_size);
   TORCH_CHECK(cfg.enc_width % cfg.enc_heads == 0 && cfg.dec_width % cfg.dec_heads == 0,
@@ -246,41 +246,84 @@ TorchMae::TorchMae(const MaeConfig& cfg, std::uint64_t seed) : cfg_(cfg) {
   for (const auto& m : modules(/*include_self=*/false)) {
     if (auto* lin = dynamic_cast<torch::nn::LinearImpl*>(m.get())) {
       xavier_uniform(lin->weight, lin->weight.size(1), lin->weight.size(0), gen);
-      lin->bias.normal_(0.0, 0.02, gen);  // MAE: 0; perturbed
+      if (init == MaeInit::kMae) {
+        lin->bias.zero_();
+      } else {
+        lin->bias.normal_(0.0, 0.02, gen);  // MAE: 0; perturbed
+      }
     } else if (auto* ln_m = dynamic_cast<torch::nn::LayerNormImpl*>(m.get())) {
-      ln_m->weight.normal_(1.0, 0.1, gen);  // MAE: 1; perturbed
-      ln_m->bias.normal_(0.0, 0.05, gen);   // MAE: 0; perturbed
+      if (init == MaeInit::kMae) {
+        ln_m->weight.fill_(1.0);
+        ln_m->bias.zero_();
+      } else {
+        ln_m->weight.normal_(1.0, 0.1, gen);  // MAE: 1; perturbed
+        ln_m->bias.normal_(0.0, 0.05, gen);   // MAE: 0; perturbed
+      }
     } else if (auto* conv = dynamic_cast<torch::nn::Conv2dImpl*>(m.get())) {
       const int64_t fan_in = conv->weight[0].numel();
       const int64_t fan_out = conv->weight.size(0);
       xavier_uniform(conv->weight, fan_in, fan_out, gen);  // MAE: xavier on w.view(out, -1)
       const double bound = 1.0 / std::sqrt(static_cast<double>(fan_in));  // Conv2d default
       conv->bias.uniform_(-bound, bound, gen);
-      conv->bias.add_(torch::empty_like(conv->bias).normal_(0.0, 0.02, gen));
+      if (init == MaeInit::kPerturbed) {
+        conv->bias.add_(torch::empty_like(conv->bias).normal_(0.0, 0.02, gen));
+      }
     }
   }
   std::lock_guard<std::mutex> lock(global_gen.mutex());
   global_gen.set_state(global_state);
 }
 
-torch::Tensor TorchMae::forward_tokens(const torch::Tensor& x) {
+torch::Tensor TorchMae::encode_patches(const torch::Tensor& x) {
   TORCH_CHECK(x.dim() == 4 && x.size(1) == cfg_.in_channels && x.size(2) == cfg_.image_size &&
                   x.size(3) == cfg_.image_size,
               "TorchMae::forward: expected input [B, ", cfg_.in_channels, ", ", cfg_.image_size,
               ", ", cfg_.image_size, "], got ", x.sizes());
-  const int64_t b = x.size(0);
   torch::Tensor t = patch_embed_->forward(x).flatten(2).transpose(1, 2);  // [B, L, We]
-  t = t + pos_embed_.slice(1, 1);
-  torch::Tensor cls = (cls_token_ + pos_embed_.slice(1, 0, 1)).expand({b, -1, -1});
-  t = torch::cat({cls, t}, 1);
-  for (auto& blk : blocks_) t = blk->forward(t);
-  t = norm_->forward(t);
-  t = decoder_embed_->forward(t);
+  return t + pos_embed_.slice(1, 1);
+}
+
+torch::Tensor TorchMae::decode(torch::Tensor t) {
   t = t + decoder_pos_embed_;
   for (auto& blk : decoder_blocks_) t = blk->forward(t);
   t = decoder_norm_->forward(t);
   t = decoder_pred_->forward(t);
   return t.slice(1, 1).contiguous();  // drop CLS
+}
+
+torch::Tensor TorchMae::forward_tokens(const torch::Tensor& x) {
+  torch::Tensor t = encode_patches(x);
+  const int64_t b = x.size(0);
+  torch::Tensor cls = (cls_token_ + pos_embed_.slice(1, 0, 1)).expand({b, -1, -1});
+  t = torch::cat({cls, t}, 1);
+  for (auto& blk : blocks_) t = blk->forward(t);
+  t = norm_->forward(t);
+  return decode(decoder_embed_->forward(t));
+}
+
+torch::Tensor TorchMae::forward_masked(const torch::Tensor& x, double mask_ratio,
+                                       at::Generator& gen) {
+  TORCH_CHECK(mask_ratio >= 0.0 && mask_ratio < 1.0, "forward_masked: mask_ratio ", mask_ratio,
+              " outside [0, 1)");
+  torch::Tensor t = encode_patches(x);
+  const int64_t b = t.size(0), l = t.size(1), we = t.size(2);
+  const auto keep = static_cast<int64_t>(static_cast<double>(l) * (1.0 - mask_ratio));
+  if (keep >= l) return forward(x);
+  torch::Tensor noise = torch::rand({b, l}, gen, torch::TensorOptions().dtype(torch::kFloat));
+  torch::Tensor ids_shuffle = noise.argsort(/*dim=*/int64_t{1});
+  torch::Tensor ids_restore = ids_shuffle.argsort(/*dim=*/int64_t{1});
+  torch::Tensor ids_keep = ids_shuffle.slice(1, 0, keep);
+  t = t.gather(1, ids_keep.unsqueeze(-1).expand({b, keep, we}));
+  torch::Tensor cls = (cls_token_ + pos_embed_.slice(1, 0, 1)).expand({b, -1, -1});
+  t = torch::cat({cls, t}, 1);
+  for (auto& blk : blocks_) t = blk->forward(t);
+  t = norm_->forward(t);
+  t = decoder_embed_->forward(t);
+  const int64_t wd = t.size(2);
+  torch::Tensor rest = torch::cat({t.slice(1, 1), mask_token_.expand({b, l - keep, wd})}, 1);
+  rest = rest.gather(1, ids_restore.unsqueeze(-1).expand({b, l, wd}));
+  torch::Tensor tokens = decode(torch::cat({t.slice(1, 0, 1), rest}, 1));
+  return unpatchify(tokens, cfg_.patch_size, cfg_.out_channels);
 }
 
 torch::Tensor TorchMae::forward(const torch::Tensor& x) {
@@ -342,4 +385,4 @@ Result export_mae(const TorchMae& m, const MaeConfig& cfg, const std::string& di
   return {};
 }
 
-}  // namespace anomnovic::testing
+}  // namespace anomnovic::training

@@ -1,0 +1,41 @@
+# training/: dataset generation (the synthetic workspace renderer), object pasting and MAE
+# training (libtorch), and the `anomnovic-train` tool. May use everything; nothing on the
+# runtime's frame path depends on it.
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+find_package(Eigen3 3.3 REQUIRED NO_MODULE)
+
+# OpenCV + Eigen only: object pool, renderer, pasting augmentation.
+add_library(anomnovic_workspace STATIC
+  src/object_pool.cpp
+  src/augment.cpp
+)
+target_include_directories(anomnovic_workspace PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_include_directories(anomnovic_workspace SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(anomnovic_workspace PUBLIC anomnovic::runtime ${OpenCV_LIBS} Eigen3::Eigen
+  PRIVATE nlohmann_json::nlohmann_json)
+target_compile_options(anomnovic_workspace PRIVATE ${ANOMNOVIC_WARNINGS})
+
+set(_train_sources src/main.cpp)
+if(ANOMNOVIC_WITH_TORCH)
+  # libtorch MAE (facebookresearch names): training, the golden tests' reference, the bench's
+  # libtorch baseline.
+  add_library(anomnovic_torch_mae STATIC src/torch_mae.cpp)
+  target_include_directories(anomnovic_torch_mae PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+  target_link_libraries(anomnovic_torch_mae PUBLIC anomnovic::runtime ${TORCH_LIBRARIES}
+    PRIVATE nlohmann_json::nlohmann_json)
+  target_compile_options(anomnovic_torch_mae PRIVATE ${ANOMNOVIC_WARNINGS})
+  # The training loop, loss and schedules (`anomnovic-train mae`).
+  add_library(anomnovic_mae_train STATIC src/mae_train.cpp src/mae_command.cpp)
+  target_link_libraries(anomnovic_mae_train PUBLIC anomnovic_torch_mae anomnovic_workspace
+    PRIVATE CLI11::CLI11 nlohmann_json::nlohmann_json)
+  target_compile_options(anomnovic_mae_train PRIVATE ${ANOMNOVIC_WARNINGS})
+endif()
+
+add_executable(anomnovic-train ${_train_sources})
+target_link_libraries(anomnovic-train PRIVATE anomnovic_workspace CLI11::CLI11
+  nlohmann_json::nlohmann_json)
+target_compile_options(anomnovic-train PRIVATE ${ANOMNOVIC_WARNINGS})
+if(ANOMNOVIC_WITH_TORCH)
+  target_compile_definitions(anomnovic-train PRIVATE ANOMNOVIC_TRAIN_WITH_TORCH=1)
+  target_link_libraries(anomnovic-train PRIVATE anomnovic_mae_train)
+endif()

@@ -1,0 +1,15 @@
+// commands.hpp: the subcommands of `anomnovic-train`. Each parses its own arguments (argv[0] is
+// the subcommand name) with CLI11 and returns the process exit code: 0 ok, 1 a runtime or input
+// error (reported on stderr, naming the file / field), 2 bad arguments.
+#pragma once
+
+namespace anomnovic::training {
+
+// `anomnovic-train workspace ...`: the synthetic workspace renderer (docs/workspace.md).
+int workspace_main(int argc, char** argv);
+
+// `anomnovic-train mae ...`: MAE training with object pasting (docs/training.md). Only with
+// libtorch (ANOMNOVIC_TRAIN_WITH_TORCH).
+int mae_main(int argc, char** argv);
+
+}  // namespace anomnovic::training
