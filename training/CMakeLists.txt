@@ -8,6 +8,8 @@ find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 add_library(anomnovic_workspace STATIC
   src/object_pool.cpp
   src/augment.cpp
+  src/camera.cpp
+  src/workspace.cpp
 )
 target_include_directories(anomnovic_workspace PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(anomnovic_workspace SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
@@ -15,7 +17,7 @@ target_link_libraries(anomnovic_workspace PUBLIC anomnovic::runtime ${OpenCV_LIB
   PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(anomnovic_workspace PRIVATE ${ANOMNOVIC_WARNINGS})
 
-set(_train_sources src/main.cpp)
+set(_train_sources src/main.cpp src/workspace_command.cpp)
 if(ANOMNOVIC_WITH_TORCH)
   # libtorch MAE (facebookresearch names): training, the golden tests' reference, the bench's
   # libtorch baseline.
