@@ -11,6 +11,8 @@ add_library(anomnovic_component STATIC
   src/localize.cpp
   src/crops.cpp
   src/detect_command.cpp
+  src/preprocess.cpp
+  src/pipeline.cpp
 )
 add_library(anomnovic::component ALIAS anomnovic_component)
 target_include_directories(anomnovic_component PUBLIC

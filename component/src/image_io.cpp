@@ -4,6 +4,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "anomnovic/component/preprocess.hpp"
+
 namespace anomnovic::component {
 
 using runtime::Status;
@@ -39,19 +41,12 @@ runtime::Expected<RgbImage> read_rgb(const std::string& path) {
 
 void to_normalized_chw(const RgbImage& image, int size, const std::array<float, 3>& mean,
                        const std::array<float, 3>& stdv, float* out) {
-  cv::Mat src(image.height, image.width, CV_8UC3, const_cast<std::uint8_t*>(image.pixels.data()));
-  cv::Mat resized;
-  const bool shrink = image.width >= size && image.height >= size;
-  cv::resize(src, resized, cv::Size(size, size), 0, 0, shrink ? cv::INTER_AREA : cv::INTER_LINEAR);
-  const std::size_t plane = static_cast<std::size_t>(size) * size;
-  for (int y = 0; y < size; ++y) {
-    const std::uint8_t* row = resized.ptr<std::uint8_t>(y);
-    for (int x = 0; x < size; ++x) {
-      for (int c = 0; c < 3; ++c) {
-        out[c * plane + static_cast<std::size_t>(y) * size + x] =
-            (static_cast<float>(row[x * 3 + c]) / 255.0f - mean[c]) / stdv[c];
-      }
-    }
+  // The frame pipeline's preprocessor (preprocess.hpp), so offline and streaming agree.
+  auto pre = SquashPreprocessor::configure(size, mean, stdv, image.width, image.height);
+  const ImageView view{image.width, image.height, PixelFormat::kRgb8,
+                       static_cast<std::size_t>(image.width) * 3, image.pixels.data()};
+  if (!pre || !pre->run(view, out)) {
+    std::fill(out, out + static_cast<std::size_t>(3) * size * size, 0.0f);
   }
 }
 

@@ -23,7 +23,8 @@ runtime::Expected<RgbImage> read_rgb(const std::string& path);
 
 // Squash-resizes to size x size (area averaging when shrinking, bilinear when enlarging),
 // scales to [0, 1] and normalizes per channel: out[c][y][x] = (v / 255 - mean[c]) / std[c].
-// `out` holds 3 * size * size floats (planar CHW).
+// `out` holds 3 * size * size floats (planar CHW). Runs SquashPreprocessor (preprocess.hpp),
+// the frame pipeline's preprocessing, so offline and streaming inputs are bit-identical.
 void to_normalized_chw(const RgbImage& image, int size, const std::array<float, 3>& mean,
                        const std::array<float, 3>& std, float* out);
 
