@@ -85,12 +85,6 @@ target_compile_definitions(test_infer_decoder PRIVATE
 add_dependencies(test_infer_decoder anomnovic)
 
 if(ANOMNOVIC_WITH_TORCH)
-  # libtorch reference of the MAE (golden test and the bench's libtorch baseline link it).
-  add_library(anomnovic_torch_mae STATIC support/torch_mae.cpp)
-  target_include_directories(anomnovic_torch_mae PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/support)
-  target_link_libraries(anomnovic_torch_mae PUBLIC anomnovic::runtime ${TORCH_LIBRARIES}
-    PRIVATE nlohmann_json::nlohmann_json)
-  target_compile_options(anomnovic_torch_mae PRIVATE ${ANOMNOVIC_WARNINGS})
   anomnovic_add_test(test_torch_mae golden support/torch_mae_smoke.cpp)
   target_link_libraries(test_torch_mae PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES}
     nlohmann_json::nlohmann_json)
@@ -142,4 +136,10 @@ if(ANOMNOVIC_WITH_DDS)
   target_compile_definitions(test_dds_loopback PRIVATE
     ANOMNOVIC_QOS_PROFILES_FILE="${ANOMNOVIC_QOS_PROFILES_FILE}"
     ANOMNOVIC_SECURITY_SCRIPT="${PROJECT_SOURCE_DIR}/tools/make_dds_security.sh")
+endif()
+
+if(ANOMNOVIC_WITH_TORCH)
+  # Training side (issue 4): loss, schedules, pasting invariants, a resumable smoke run.
+  anomnovic_add_test(test_mae_train unit training/test_mae_train.cpp)
+  target_link_libraries(test_mae_train PRIVATE anomnovic_mae_train nlohmann_json::nlohmann_json)
 endif()
