@@ -83,6 +83,10 @@ target_compile_definitions(test_infer_decoder PRIVATE
   ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures"
   ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
 add_dependencies(test_infer_decoder anomnovic)
+anomnovic_add_test(test_object_pool data unit/test_object_pool.cpp)
+target_link_libraries(test_object_pool PRIVATE anomnovic_workspace nlohmann_json::nlohmann_json)
+target_compile_definitions(test_object_pool PRIVATE
+  ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data")  # written by tools/fetch_data.sh
 
 if(ANOMNOVIC_WITH_TORCH)
   anomnovic_add_test(test_torch_mae golden support/torch_mae_smoke.cpp)
