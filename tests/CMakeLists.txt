@@ -140,6 +140,11 @@ if(ANOMNOVIC_WITH_DDS)
   target_compile_definitions(test_dds_loopback PRIVATE
     ANOMNOVIC_QOS_PROFILES_FILE="${ANOMNOVIC_QOS_PROFILES_FILE}"
     ANOMNOVIC_SECURITY_SCRIPT="${PROJECT_SOURCE_DIR}/tools/make_dds_security.sh")
+  # The DDS component: images -> detections, bad frames, overload, no allocation, YAML config.
+  anomnovic_add_test(test_dds_component dds dds/test_component.cpp)
+  target_link_libraries(test_dds_component PRIVATE anomnovic_component_dds anomnovic_alloc_counter)
+  target_compile_definitions(test_dds_component PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+  add_dependencies(test_dds_component anomnovic)
 endif()
 
 if(ANOMNOVIC_WITH_TORCH)
@@ -147,3 +152,11 @@ if(ANOMNOVIC_WITH_TORCH)
   anomnovic_add_test(test_mae_train unit training/test_mae_train.cpp)
   target_link_libraries(test_mae_train PRIVATE anomnovic_mae_train nlohmann_json::nlohmann_json)
 endif()
+
+# Synthetic workspace renderer (issue 4): camera model, table mask, GT boxes, the CLI.
+anomnovic_add_test(test_workspace unit unit/test_workspace.cpp)
+target_link_libraries(test_workspace PRIVATE anomnovic_workspace opencv_calib3d
+  nlohmann_json::nlohmann_json)
+target_compile_definitions(test_workspace PRIVATE
+  ANOMNOVIC_TRAIN_PATH="$<TARGET_FILE:anomnovic-train>")
+add_dependencies(test_workspace anomnovic-train)

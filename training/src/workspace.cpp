@@ -51,11 +51,6 @@ class Rng {
   std::uint64_t s_;
 };
 
-double smoothstep(double e0, double e1, double x) {
-  const double t = std::clamp((x - e0) / (e1 - e0), 0.0, 1.0);
-  return t * t * (3 - 2 * t);
-}
-
 ArmChain make_arm(Rng& r, double side) {
   ArmChain a;
   const Eigen::Vector3d shoulder(side * r.u(0.35, 0.55), r.u(-0.22, -0.02), r.u(0.30, 0.42));
@@ -84,11 +79,6 @@ bool pixel_to_table(const FisheyeCamera& cam, const HeadRig::Extrinsics& e,
   *xy = p.head<2>();
   return true;
 }
-
-struct Shadow2D {
-  Eigen::Vector2d a, b;
-  double r, w;
-};
 
 // Ray-capsule intersection (unit rd); returns t or -1.
 double capsule_hit(const Eigen::Vector3d& ro, const Eigen::Vector3d& rd, const Eigen::Vector3d& pa,
@@ -430,28 +420,72 @@ WorkspaceRenderer::WorkspaceRenderer(const WorkspaceParams& params,
 
 namespace {
 
+// The illumination field in float (evaluated per table pixel).
 struct Illumination {
-  const FrameSpec* s;
-  std::vector<Shadow2D> shadows;
+  struct Spot {
+    float x, y, inv2s2, intensity, colour[3];
+  };
+  struct Shade {
+    float ax, ay, bx, by, inv_len2, r0, r1;
+  };
+  float ambient[3] = {1, 1, 1};
+  float gx = 0, gy = 0, strength = 0;
+  std::vector<Spot> spots;
+  std::vector<Shade> shadows;
+
+  explicit Illumination(const FrameSpec& s) {
+    for (int c = 0; c < 3; ++c) ambient[c] = static_cast<float>(s.ambient * s.ambient_colour[c]);
+    gx = static_cast<float>(s.grad_x);
+    gy = static_cast<float>(s.grad_y);
+    strength = static_cast<float>(s.shadow_strength);
+    for (const auto& sp : s.spots) {
+      Spot q{static_cast<float>(sp.x),
+             static_cast<float>(sp.y),
+             static_cast<float>(1.0 / (2 * sp.sigma * sp.sigma)),
+             static_cast<float>(sp.intensity),
+             {static_cast<float>(sp.colour[0]), static_cast<float>(sp.colour[1]),
+              static_cast<float>(sp.colour[2])}};
+      spots.push_back(q);
+    }
+    // Arm shadows: each capsule axis projected onto the table along the key light; the
+    // penumbra widens with the height above the table.
+    const Eigen::Vector3d& L = s.light_dir;
+    for (const auto& arm : s.arms) {
+      for (std::size_t k = 0; k + 1 < arm.joints.size(); ++k) {
+        const Eigen::Vector3d& A = arm.joints[k];
+        const Eigen::Vector3d& B = arm.joints[k + 1];
+        const Eigen::Vector2d a = A.head<2>() - (A.z() / L.z()) * L.head<2>();
+        const Eigen::Vector2d b = B.head<2>() - (B.z() / L.z()) * L.head<2>();
+        const double w = 0.015 + 0.125 * (A.z() + B.z());
+        const double r = arm.radius[k];
+        shadows.push_back(Shade{static_cast<float>(a.x()), static_cast<float>(a.y()),
+                                static_cast<float>(b.x()), static_cast<float>(b.y()),
+                                static_cast<float>(1.0 / std::max((b - a).squaredNorm(), 1e-12)),
+                                static_cast<float>(r - w), static_cast<float>(r + w)});
+      }
+    }
+  }
   // RGB factor at table point (x, y), arm shadows included.
-  void at(double x, double y, float* out) const {
-    double l[3];
-    const double g = std::max(0.2, 1.0 + s->grad_x * x + s->grad_y * (y - 0.4));
-    for (int c = 0; c < 3; ++c) l[c] = s->ambient * s->ambient_colour[c] * g;
-    for (const auto& sp : s->spots) {
-      const double dx = x - sp.x, dy = y - sp.y;
-      const double e = sp.intensity * std::exp(-(dx * dx + dy * dy) / (2 * sp.sigma * sp.sigma));
+  void at(float x, float y, float* out) const {
+    const float g = std::max(0.2f, 1.0f + gx * x + gy * (y - 0.4f));
+    float l[3] = {ambient[0] * g, ambient[1] * g, ambient[2] * g};
+    for (const auto& sp : spots) {
+      const float dx = x - sp.x, dy = y - sp.y;
+      const float e = sp.intensity * std::exp(-(dx * dx + dy * dy) * sp.inv2s2);
       for (int c = 0; c < 3; ++c) l[c] += e * sp.colour[c];
     }
-    double sh = 0;
+    float sh = 0;
     for (const auto& q : shadows) {
-      const Eigen::Vector2d ab = q.b - q.a, ap = Eigen::Vector2d(x, y) - q.a;
-      const double h = std::clamp(ap.dot(ab) / std::max(ab.dot(ab), 1e-12), 0.0, 1.0);
-      const double d = (ap - h * ab).norm();
-      sh = std::max(sh, 1.0 - smoothstep(q.r - q.w, q.r + q.w, d));
+      const float abx = q.bx - q.ax, aby = q.by - q.ay, apx = x - q.ax, apy = y - q.ay;
+      const float h = std::clamp((apx * abx + apy * aby) * q.inv_len2, 0.0f, 1.0f);
+      const float dx = apx - h * abx, dy = apy - h * aby;
+      const float d = std::sqrt(dx * dx + dy * dy);
+      if (d >= q.r1) continue;
+      const float t = std::clamp((d - q.r0) / (q.r1 - q.r0), 0.0f, 1.0f);
+      sh = std::max(sh, 1.0f - t * t * (3 - 2 * t));
     }
-    const double f = 1.0 - s->shadow_strength * sh;
-    for (int c = 0; c < 3; ++c) out[c] = static_cast<float>(l[c] * f);
+    const float f = 1.0f - strength * sh;
+    for (int c = 0; c < 3; ++c) out[c] = l[c] * f;
   }
 };
 
@@ -493,7 +527,7 @@ WarpedSprite warp_sprite(const Sprite& sp, const Placement& p, const FisheyeCame
   cv::Mat warped;
   cv::warpAffine(src, warped, m, out, cv::INTER_LINEAR, cv::BORDER_CONSTANT, cv::Scalar::all(0));
   float lf[3];
-  light.at(p.x, p.y, lf);
+  light.at(static_cast<float>(p.x), static_cast<float>(p.y), lf);
   std::vector<cv::Mat> ch;
   cv::split(warped, ch);
   std::vector<cv::Mat> rgb(3);
@@ -553,23 +587,11 @@ RenderedFrame WorkspaceRenderer::render(const FrameSpec& s, bool keep_visible_ma
   const cv::Mat& tex = (*textures_)[static_cast<std::size_t>(s.texture)].rgb;
   const cv::Mat& bg = (*backgrounds_)[static_cast<std::size_t>(s.background)].rgb;
 
-  Illumination light{&s, {}};
-  for (const auto& arm : s.arms) {
-    const Eigen::Vector3d& L = s.light_dir;
-    for (std::size_t k = 0; k + 1 < arm.joints.size(); ++k) {
-      const Eigen::Vector3d& A = arm.joints[k];
-      const Eigen::Vector3d& B = arm.joints[k + 1];
-      Shadow2D q;
-      q.a = A.head<2>() - (A.z() / L.z()) * L.head<2>();
-      q.b = B.head<2>() - (B.z() / L.z()) * L.head<2>();
-      q.r = arm.radius[k];
-      q.w = 0.015 + 0.25 * 0.5 * (A.z() + B.z());
-      light.shadows.push_back(q);
-    }
-  }
+  const Illumination light(s);
 
   // 1. Table and background.
-  cv::Mat img(H, W, CV_32FC3);
+  thread_local cv::Mat img;  // reused: no page faults per frame
+  img.create(H, W, CV_32FC3);
   const double ppm = tex.cols / kTextureTileM;
   const float bg_gain = static_cast<float>(s.background_gain);
   const double az_scale = bg.cols / ((kBgAzMaxDeg - kBgAzMinDeg) * kPi / 180.0);
@@ -592,8 +614,8 @@ RenderedFrame WorkspaceRenderer::render(const FrameSpec& s, bool keep_visible_ma
           continue;
         }
       }
-      const double az = std::atan2(static_cast<double>(d.x()), static_cast<double>(d.y()));
-      const double el = std::asin(std::clamp(static_cast<double>(d.z()), -1.0, 1.0));
+      const float az = std::atan2(d.x(), d.y());
+      const float el = std::asin(std::clamp(d.z(), -1.0f, 1.0f));
       float c[3];
       sample_clamp(bg, (az - az0) * az_scale, (el1 - el) * el_scale, c);
       for (int k = 0; k < 3; ++k) px[k] = c[k] * bg_gain;
@@ -601,8 +623,9 @@ RenderedFrame WorkspaceRenderer::render(const FrameSpec& s, bool keep_visible_ma
   }
 
   // 2. Arms (depth-tested capsules) into their own buffers.
-  cv::Mat arm_mask(H, W, CV_8UC1, cv::Scalar(0));
-  cv::Mat arm_rgb, arm_depth;
+  thread_local cv::Mat arm_mask, arm_rgb, arm_depth;
+  arm_mask.create(H, W, CV_8UC1);
+  arm_mask.setTo(0);
   if (!s.arms.empty()) {
     arm_rgb.create(H, W, CV_32FC3);
     arm_depth.create(H, W, CV_32FC1);
@@ -641,7 +664,7 @@ RenderedFrame WorkspaceRenderer::render(const FrameSpec& s, bool keep_visible_ma
       }
       const Eigen::Vector3d& L = s.light_dir;
       float lf[3];
-      light.at(0.0, 0.4, lf);  // the arm's ambient term: the illumination mid-table
+      light.at(0.0f, 0.4f, lf);  // the arm's ambient term: the illumination mid-table
       for (int y = y0; y < y1; ++y) {
         auto* am = arm_mask.ptr<std::uint8_t>(y);
         auto* ad = arm_depth.ptr<float>(y);
@@ -730,32 +753,38 @@ RenderedFrame WorkspaceRenderer::render(const FrameSpec& s, bool keep_visible_ma
   }
   if (!s.arms.empty()) arm_rgb.copyTo(img, arm_mask);
 
-  // 4. Camera response: colour temperature, contrast/brightness, vignetting.
-  const float gr = static_cast<float>(1.0 + 0.08 * s.temperature);
-  const float gb = static_cast<float>(1.0 - 0.08 * s.temperature);
-  const float con = static_cast<float>(s.contrast), bri = static_cast<float>(s.brightness);
-  const float vig = static_cast<float>(s.vignetting);
-  const float inv_r2 = 1.0f / static_cast<float>(0.25 * (double(W) * W + double(H) * H));
-  for (int y = 0; y < H; ++y) {
-    auto* o = img.ptr<cv::Vec3f>(y);
-    const float dy = y + 0.5f - static_cast<float>(cam_.cy);
-    for (int x = 0; x < W; ++x) {
-      const float dx = x + 0.5f - static_cast<float>(cam_.cx);
-      const float v = 1.0f - vig * (dx * dx + dy * dy) * inv_r2;
-      o[x][0] = ((o[x][0] * gr - 0.5f) * con + 0.5f + bri) * v;
-      o[x][1] = ((o[x][1] - 0.5f) * con + 0.5f + bri) * v;
-      o[x][2] = ((o[x][2] * gb - 0.5f) * con + 0.5f + bri) * v;
-    }
-  }
+  // 4. Lens blur, then (one pass) camera response: colour temperature, contrast/brightness,
+  // vignetting; sensor noise (Irwin-Hall approximation of a Gaussian, 4 uniforms); quantization.
   if (s.blur_sigma_px > 0) {
     cv::GaussianBlur(img, img, cv::Size(), s.blur_sigma_px * W / kReferenceWidth);
   }
-  // 5. Sensor noise, quantization.
-  cv::Mat noise(H, W, CV_32FC3);
-  cv::RNG rng(s.seed ^ 0x6E6F697365ull);
-  rng.fill(noise, cv::RNG::NORMAL, 0.0, s.noise_sigma);
-  img += noise;
-  img.convertTo(out.rgb, CV_8UC3, 255.0);
+  const float gain[3] = {static_cast<float>(1.0 + 0.08 * s.temperature), 1.0f,
+                         static_cast<float>(1.0 - 0.08 * s.temperature)};
+  const float con = static_cast<float>(s.contrast);
+  const float off = static_cast<float>(0.5 - 0.5 * s.contrast + s.brightness);
+  const float vig = static_cast<float>(s.vignetting);
+  const float inv_r2 = 1.0f / static_cast<float>(0.25 * (double(W) * W + double(H) * H));
+  // Sum of 4 U(0, 1) has variance 1/3: scale by sqrt(3) sigma.
+  const float nscale = static_cast<float>(std::sqrt(3.0) * s.noise_sigma * 255.0 / 65536.0);
+  std::uint64_t ns = splitmix64(s.seed ^ 0x6E6F697365ull);
+  out.rgb.create(H, W, CV_8UC3);
+  for (int y = 0; y < H; ++y) {
+    const auto* o = img.ptr<cv::Vec3f>(y);
+    auto* q = out.rgb.ptr<std::uint8_t>(y);
+    const float dy = y + 0.5f - static_cast<float>(cam_.cy);
+    for (int x = 0; x < W; ++x) {
+      const float dx = x + 0.5f - static_cast<float>(cam_.cx);
+      const float v = (1.0f - vig * (dx * dx + dy * dy) * inv_r2) * 255.0f;
+      for (int c = 0; c < 3; ++c) {
+        ns = splitmix64(ns);
+        const int sum = static_cast<int>(ns & 0xFFFF) + static_cast<int>((ns >> 16) & 0xFFFF) +
+                        static_cast<int>((ns >> 32) & 0xFFFF) + static_cast<int>(ns >> 48) -
+                        2 * 65536;
+        const float val = (o[x][c] * gain[c] * con + off) * v + nscale * static_cast<float>(sum);
+        q[3 * x + c] = cv::saturate_cast<std::uint8_t>(val);
+      }
+    }
+  }
   out.mask = table_mask(cam_, ext, table_);
   return out;
 }
