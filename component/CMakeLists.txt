@@ -25,3 +25,18 @@ target_compile_options(anomnovic_component PRIVATE ${ANOMNOVIC_WARNINGS})
 add_executable(anomnovic src/main.cpp)
 target_link_libraries(anomnovic PRIVATE anomnovic::component)
 target_compile_options(anomnovic PRIVATE ${ANOMNOVIC_WARNINGS})
+
+# The DDS component and its CLI (run, play, echo, demo): Fast DDS types and QoS, yaml-cpp config.
+if(ANOMNOVIC_WITH_DDS)
+  find_package(yaml-cpp REQUIRED)
+  add_library(anomnovic_component_dds STATIC src/node_config.cpp src/dds_node.cpp
+    src/dds_commands.cpp)
+  target_link_libraries(anomnovic_component_dds PUBLIC anomnovic::component anomnovic::idl
+    anomnovic::qos PRIVATE yaml-cpp ${OpenCV_LIBS} nlohmann_json::nlohmann_json)
+  target_include_directories(anomnovic_component_dds SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+  target_compile_definitions(anomnovic_component_dds PRIVATE
+    ANOMNOVIC_DEFAULT_QOS_PROFILES_FILE="${PROJECT_SOURCE_DIR}/qos/profiles.xml")
+  target_compile_options(anomnovic_component_dds PRIVATE ${ANOMNOVIC_WARNINGS})
+  target_link_libraries(anomnovic PRIVATE anomnovic_component_dds)
+  target_compile_definitions(anomnovic PRIVATE ANOMNOVIC_HAVE_DDS=1)
+endif()

@@ -13,6 +13,7 @@ packages=(
   python3-torch python3-numpy   # tools/convert_mae_checkpoint.py (MAE training checkpoint -> model dir)
   clang-format
   libfastrtps-dev fastddsgen   # DDS: Fast DDS 2.9 and the IDL code generator (ANOMNOVIC_WITH_DDS)
+  libyaml-cpp-dev   # the DDS component's YAML config (anomnovic run --config)
   python3-pil unzip   # tools/fetch_data.sh: WebP/JPEG/PNG conversion (/usr/bin/python3), .sh3f zips
 )
 # tools/fetch_data.sh runs `npm pack`; keep an npm that is already there (e.g. from a nodejs build).

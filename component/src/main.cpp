@@ -11,6 +11,9 @@
 
 #include "anomnovic/component/cli.hpp"
 #include "anomnovic/component/detect_command.hpp"
+#ifdef ANOMNOVIC_HAVE_DDS
+#include "anomnovic/component/dds_commands.hpp"
+#endif
 
 namespace {
 
@@ -50,6 +53,9 @@ int main(int argc, char** argv) {
   anomnovic::component::add_infer_commands(&app, &exit_code);
   anomnovic::component::add_eval_command(&app, &exit_code);
   anomnovic::component::add_detect_command(&app, &exit_code);
+#ifdef ANOMNOVIC_HAVE_DDS
+  anomnovic::component::add_dds_commands(&app, &exit_code);  // run, play, echo, demo
+#endif
   app.add_subcommand("bench", "Benchmarks (runs anomnovic-bench): kernels, mae");
   try {
     app.parse(argc, argv);

@@ -18,7 +18,10 @@ namespace {
 std::atomic<bool> g_on{false};
 std::atomic<std::uint64_t> g_allocs{0};
 std::atomic<std::uint64_t> g_frees{0};
+// Static TLS of the executable (initial-exec): reading it never allocates.
+__attribute__((tls_model("initial-exec"))) thread_local std::uint64_t t_allocs = 0;
 inline void count_alloc() noexcept {
+  ++t_allocs;
   if (g_on.load(std::memory_order_relaxed)) g_allocs.fetch_add(1, std::memory_order_relaxed);
 }
 }  // namespace
@@ -27,6 +30,7 @@ namespace anomnovic::testing {
 std::uint64_t heap_allocations() noexcept { return g_allocs.load(); }
 std::uint64_t heap_frees() noexcept { return g_frees.load(); }
 void set_heap_counting(bool on) noexcept { g_on.store(on); }
+std::uint64_t thread_heap_allocations() noexcept { return t_allocs; }
 }  // namespace anomnovic::testing
 
 #if defined(__SANITIZE_ADDRESS__)

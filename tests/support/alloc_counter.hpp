@@ -16,6 +16,9 @@ namespace anomnovic::testing {
 std::uint64_t heap_allocations() noexcept;  // total since process start (while enabled)
 std::uint64_t heap_frees() noexcept;
 void set_heap_counting(bool on) noexcept;
+// Heap calls made so far by the calling thread (always counted, whatever set_heap_counting says):
+// read it on one thread twice to see what that thread alone allocated in between.
+std::uint64_t thread_heap_allocations() noexcept;
 
 class AllocCounter {
  public:

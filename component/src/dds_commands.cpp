@@ -1,0 +1,727 @@
+// dds_commands.cpp: `anomnovic run`, `play`, `echo` and `demo` (docs/component.md).
+#include "anomnovic/component/dds_commands.hpp"
+
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <csignal>
+#include <cstdio>
+#include <fastdds/dds/domain/DomainParticipant.hpp>
+#include <fastdds/dds/domain/DomainParticipantFactory.hpp>
+#include <fastdds/dds/publisher/DataWriter.hpp>
+#include <fastdds/dds/publisher/Publisher.hpp>
+#include <fastdds/dds/subscriber/DataReader.hpp>
+#include <fastdds/dds/subscriber/SampleInfo.hpp>
+#include <fastdds/dds/subscriber/Subscriber.hpp>
+#include <fastdds/dds/topic/Topic.hpp>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+#include <opencv2/imgcodecs.hpp>
+#include <opencv2/imgproc.hpp>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "anomnovic/component/dds_node.hpp"
+#include "anomnovic/component/image_io.hpp"
+#include "anomnovic/idl/ros_names.hpp"
+#include "anomnovic/qos/qos.hpp"
+#include "anomnovic_msgs/msg/AnomalyDetectionsPubSubTypes.h"
+#include "sensor_msgs/msg/ImagePubSubTypes.h"
+#include "vision_msgs/msg/Detection2DArrayPubSubTypes.h"
+
+namespace anomnovic::component {
+
+namespace {
+
+namespace dds = eprosima::fastdds::dds;
+namespace fs = std::filesystem;
+using eprosima::fastrtps::types::ReturnCode_t;
+using namespace std::chrono_literals;
+
+std::atomic<bool> g_stop{false};
+extern "C" void on_stop_signal(int) { g_stop.store(true); }
+void install_stop_handlers() {
+  struct sigaction sa {};
+  sa.sa_handler = on_stop_signal;
+  sigemptyset(&sa.sa_mask);
+  sigaction(SIGINT, &sa, nullptr);
+  sigaction(SIGTERM, &sa, nullptr);
+}
+
+// A participant with one publisher and one subscriber (play, echo, demo's peers).
+struct Peer {
+  dds::DomainParticipant* participant = nullptr;
+  dds::Publisher* publisher = nullptr;
+  dds::Subscriber* subscriber = nullptr;
+  std::string error;
+
+  Peer(int domain, const std::string& profiles_file, const std::string& profile) {
+    if (std::string e =
+            qos::load_profiles(profiles_file.empty() ? default_qos_profiles_file() : profiles_file);
+        !e.empty()) {
+      error = e;
+      return;
+    }
+    participant = dds::DomainParticipantFactory::get_instance()->create_participant_with_profile(
+        domain, profile);
+    if (participant == nullptr) {
+      error = "DDS: cannot create a participant on domain " + std::to_string(domain) +
+              " with profile '" + profile + "'";
+      return;
+    }
+    publisher = participant->create_publisher(dds::PUBLISHER_QOS_DEFAULT);
+    subscriber = participant->create_subscriber(dds::SUBSCRIBER_QOS_DEFAULT);
+  }
+  ~Peer() {
+    if (participant == nullptr) return;
+    participant->delete_contained_entities();
+    dds::DomainParticipantFactory::get_instance()->delete_participant(participant);
+  }
+  Peer(const Peer&) = delete;
+  Peer& operator=(const Peer&) = delete;
+
+  dds::Topic* topic(const std::string& ros_topic, dds::TypeSupport type, std::string* err) {
+    const auto name = idl::ros_topic_to_dds(ros_topic);
+    if (!name.ok()) {
+      *err = name.error;
+      return nullptr;
+    }
+    type.register_type(participant);
+    dds::Topic* t =
+        participant->create_topic(name.name, type.get_type_name(), dds::TOPIC_QOS_DEFAULT);
+    if (t == nullptr) *err = "DDS: cannot create topic " + name.name;
+    return t;
+  }
+  // ROS SensorDataQoS as rmw_fastrtps sets it up: BE, VOLATILE, KEEP_LAST 5.
+  dds::DataWriter* camera_writer(dds::Topic* t) {
+    dds::DataWriterQos q = publisher->get_default_datawriter_qos();
+    q.reliability().kind = dds::BEST_EFFORT_RELIABILITY_QOS;
+    q.durability().kind = dds::VOLATILE_DURABILITY_QOS;
+    q.history().kind = dds::KEEP_LAST_HISTORY_QOS;
+    q.history().depth = 5;
+    q.endpoint().history_memory_policy =
+        eprosima::fastrtps::rtps::PREALLOCATED_WITH_REALLOC_MEMORY_MODE;
+    q.data_sharing().off();
+    return publisher->create_datawriter(t, q);
+  }
+  // ROS default QoS (RELIABLE, VOLATILE, KEEP_LAST depth).
+  dds::DataReader* default_reader(dds::Topic* t, int depth) {
+    dds::DataReaderQos q = subscriber->get_default_datareader_qos();
+    q.reliability().kind = dds::RELIABLE_RELIABILITY_QOS;
+    q.durability().kind = dds::VOLATILE_DURABILITY_QOS;
+    q.history().kind = dds::KEEP_LAST_HISTORY_QOS;
+    q.history().depth = depth;
+    return subscriber->create_datareader(t, q);
+  }
+};
+
+struct LoadedImage {
+  std::string name;
+  RgbImage image;
+};
+
+runtime::Expected<std::vector<LoadedImage>> load_images(const std::string& dir, const char* tag) {
+  std::error_code ec;
+  if (!fs::is_directory(dir, ec)) {
+    return runtime::make_error(runtime::Status::kIoError, "--images " + dir + ": not a directory");
+  }
+  std::vector<std::string> names;
+  for (const auto& e : fs::directory_iterator(dir, ec)) {
+    const std::string n = e.path().filename().string();
+    if (n.empty() || n[0] == '.' || !e.is_regular_file()) continue;
+    names.push_back(n);
+  }
+  std::sort(names.begin(), names.end());
+  std::vector<LoadedImage> out;
+  for (const auto& n : names) {
+    auto img = read_rgb((fs::path(dir) / n).string());
+    if (!img) {
+      std::fprintf(stderr, "%s: skipping %s\n", tag, img.error().message.c_str());
+      continue;
+    }
+    out.push_back({n, std::move(*img)});
+  }
+  if (out.empty()) {
+    return runtime::make_error(runtime::Status::kNotFound,
+                               "--images " + dir + ": no readable images");
+  }
+  return out;
+}
+
+void set_stamp_now(sensor_msgs::msg::Image& m) {
+  const auto ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                      std::chrono::system_clock::now().time_since_epoch())
+                      .count();
+  m.header().stamp().sec(static_cast<std::int32_t>(ns / 1000000000));
+  m.header().stamp().nanosec(static_cast<std::uint32_t>(ns % 1000000000));
+}
+
+double stamp_seconds(const builtin_interfaces::msg::Time& t) {
+  return t.sec() + t.nanosec() * 1e-9;
+}
+
+double wall_seconds() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+sensor_msgs::msg::Image to_message(const LoadedImage& li, const std::string& frame_id) {
+  sensor_msgs::msg::Image m;
+  m.header().frame_id(frame_id);
+  m.height(static_cast<std::uint32_t>(li.image.height));
+  m.width(static_cast<std::uint32_t>(li.image.width));
+  m.encoding("rgb8");
+  m.is_bigendian(0);
+  m.step(static_cast<std::uint32_t>(li.image.width) * 3);
+  m.data(li.image.pixels);
+  return m;
+}
+
+bool wait_writer_matched(dds::DataWriter* w, double seconds) {
+  const auto end = std::chrono::steady_clock::now() + std::chrono::duration<double>(seconds);
+  while (std::chrono::steady_clock::now() < end && !g_stop.load()) {
+    dds::PublicationMatchedStatus s;
+    w->get_publication_matched_status(s);
+    if (s.current_count > 0) return true;
+    std::this_thread::sleep_for(10ms);
+  }
+  return false;
+}
+
+// Boxes of one Detection2DArray drawn onto an RGB image, written as PNG.
+bool write_annotated(const RgbImage& image, const vision_msgs::msg::Detection2DArray& d,
+                     const std::string& path) {
+  cv::Mat rgb(image.height, image.width, CV_8UC3, const_cast<std::uint8_t*>(image.pixels.data()));
+  cv::Mat bgr;
+  cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+  const int thick = std::max(1, image.width / 400);
+  for (const auto& det : d.detections()) {
+    const auto& b = det.bbox();
+    const double x0 = b.center().position().x() - 0.5 * b.size_x();
+    const double y0 = b.center().position().y() - 0.5 * b.size_y();
+    const cv::Rect r(static_cast<int>(x0), static_cast<int>(y0),
+                     std::max(1, static_cast<int>(b.size_x())),
+                     std::max(1, static_cast<int>(b.size_y())));
+    cv::rectangle(bgr, r, cv::Scalar(0, 0, 255), thick);
+    std::string label = "?";
+    if (!det.results().empty()) {
+      char buf[96];
+      std::snprintf(buf, sizeof(buf), "%s %.2f", det.results()[0].hypothesis().class_id().c_str(),
+                    det.results()[0].hypothesis().score());
+      label = buf;
+    }
+    cv::putText(bgr, label, cv::Point(r.x + 2, std::max(12, r.y - 4)), cv::FONT_HERSHEY_SIMPLEX,
+                0.5, cv::Scalar(0, 0, 255), 1, cv::LINE_AA);
+  }
+  try {
+    return cv::imwrite(path, bgr);
+  } catch (const cv::Exception&) {
+    return false;
+  }
+}
+
+std::string one_line(const vision_msgs::msg::Detection2DArray& d) {
+  char buf[160];
+  std::snprintf(buf, sizeof(buf), "%d.%09u %s %zu", d.header().stamp().sec(),
+                d.header().stamp().nanosec(), d.header().frame_id().c_str(), d.detections().size());
+  std::string s = buf;
+  for (const auto& det : d.detections()) {
+    const auto& b = det.bbox();
+    std::snprintf(buf, sizeof(buf), " [%.1f %.1f %.1f %.1f %s %.3f]",
+                  b.center().position().x() - 0.5 * b.size_x(),
+                  b.center().position().y() - 0.5 * b.size_y(), b.size_x(), b.size_y(),
+                  det.results().empty() ? "?" : det.results()[0].hypothesis().class_id().c_str(),
+                  det.results().empty() ? 0.0 : det.results()[0].hypothesis().score());
+    s += buf;
+  }
+  return s;
+}
+
+// --- run ---------------------------------------------------------------------------------
+
+struct RunArgs {
+  std::string config;
+  double duration_s = 0.0;
+};
+
+void print_counters(const DetectorNode& node, std::FILE* f) {
+  const NodeCounters c = node.counters();
+  std::fprintf(f, "frames in %llu, processed %llu, dropped %llu, rejected %llu",
+               static_cast<unsigned long long>(c.frames_in),
+               static_cast<unsigned long long>(c.frames_processed),
+               static_cast<unsigned long long>(c.frames_dropped),
+               static_cast<unsigned long long>(c.rejected_total()));
+  for (int r = 1; r < kFrameRejectReasons; ++r) {
+    if (c.rejected[static_cast<std::size_t>(r)] == 0) continue;
+    std::fprintf(f, " (%s %llu)", to_string(static_cast<FrameReject>(r)),
+                 static_cast<unsigned long long>(c.rejected[static_cast<std::size_t>(r)]));
+  }
+  std::fprintf(f, "\n");
+}
+
+int run_command(const RunArgs& a) {
+  const char* tag = "anomnovic run";
+  auto cfg = load_node_config(a.config);
+  if (!cfg) {
+    std::fprintf(stderr, "%s: %s\n", tag, cfg.error().message.c_str());
+    return 2;
+  }
+  install_stop_handlers();
+  auto node = DetectorNode::configure(*cfg);
+  if (!node) {
+    std::fprintf(stderr, "%s: %s: %s\n", tag, a.config.c_str(), node.error().message.c_str());
+    return 1;
+  }
+  if (auto r = (*node)->activate(); !r) {
+    std::fprintf(stderr, "%s: %s\n", tag, r.error().message.c_str());
+    return 1;
+  }
+  std::fprintf(stderr, "%s: active on domain %d: %s -> %s (model %s, isa %s, %d threads)\n", tag,
+               cfg->domain_id, cfg->image_topic.c_str(), cfg->detections_topic.c_str(),
+               cfg->pipeline.model_dir.c_str(), kernels::to_string((*node)->pipeline().isa()),
+               (*node)->pipeline().threads());
+  const auto start = std::chrono::steady_clock::now();
+  while (!g_stop.load()) {
+    if (a.duration_s > 0 &&
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count() >=
+            a.duration_s) {
+      break;
+    }
+    std::this_thread::sleep_for(20ms);
+  }
+  (*node)->deactivate();
+  std::fprintf(stderr, "%s: stopped: ", tag);
+  print_counters(**node, stderr);
+  return 0;
+}
+
+// --- play --------------------------------------------------------------------------------
+
+struct PlayArgs {
+  std::string images;
+  double rate = 10.0;
+  bool loop = false;
+  int frames = 0;
+  std::string topic = "/camera/image_raw";
+  int domain = 0;
+  std::string frame_id = "camera";
+  bool frame_id_from_file = false;
+  bool loopback = false;
+  std::string qos_file;
+  double wait_match_s = 10.0;
+};
+
+int play_command(const PlayArgs& a) {
+  const char* tag = "anomnovic play";
+  if (!(a.rate > 0.0)) {
+    std::fprintf(stderr, "%s: --rate: expected > 0, got %g\n", tag, a.rate);
+    return 2;
+  }
+  auto images = load_images(a.images, tag);
+  if (!images) {
+    std::fprintf(stderr, "%s: %s\n", tag, images.error().message.c_str());
+    return 1;
+  }
+  install_stop_handlers();
+  Peer peer(a.domain, a.qos_file,
+            std::string(a.loopback ? qos::kParticipantLoopback : qos::kParticipant));
+  if (!peer.error.empty()) {
+    std::fprintf(stderr, "%s: %s\n", tag, peer.error.c_str());
+    return 1;
+  }
+  std::string err;
+  dds::Topic* t =
+      peer.topic(a.topic, dds::TypeSupport(new sensor_msgs::msg::ImagePubSubType()), &err);
+  if (t == nullptr) {
+    std::fprintf(stderr, "%s: --topic %s: %s\n", tag, a.topic.c_str(), err.c_str());
+    return 2;
+  }
+  dds::DataWriter* w = peer.camera_writer(t);
+  if (w == nullptr) {
+    std::fprintf(stderr, "%s: DDS: cannot create the image writer\n", tag);
+    return 1;
+  }
+  if (!wait_writer_matched(w, a.wait_match_s)) {
+    std::fprintf(stderr, "%s: no subscriber on %s within %.0f s; publishing anyway\n", tag,
+                 a.topic.c_str(), a.wait_match_s);
+  }
+  const auto period = std::chrono::duration<double>(1.0 / a.rate);
+  auto next = std::chrono::steady_clock::now();
+  int sent = 0;
+  for (std::size_t i = 0; !g_stop.load(); ++i) {
+    if (i == images->size()) {
+      if (!a.loop && a.frames == 0) break;
+      i = 0;
+    }
+    if (a.frames > 0 && sent >= a.frames) break;
+    const LoadedImage& li = (*images)[i];
+    sensor_msgs::msg::Image m = to_message(li, a.frame_id_from_file ? li.name : a.frame_id);
+    std::this_thread::sleep_until(next);
+    next += std::chrono::duration_cast<std::chrono::steady_clock::duration>(period);
+    set_stamp_now(m);
+    w->write(&m);
+    ++sent;
+  }
+  std::fprintf(stderr, "%s: sent %d frames on %s\n", tag, sent, a.topic.c_str());
+  return 0;
+}
+
+// --- echo --------------------------------------------------------------------------------
+
+struct EchoArgs {
+  std::string topic = "/anomnovic/detections";
+  int domain = 0;
+  std::string out;
+  std::string images;
+  int count = 0;
+  double timeout_s = 0.0;
+  bool loopback = false;
+  std::string qos_file;
+};
+
+int echo_command(const EchoArgs& a) {
+  const char* tag = "anomnovic echo";
+  if (a.out.empty() != a.images.empty()) {
+    std::fprintf(stderr, "%s: --out and --images go together (draw onto DIR/<frame_id>)\n", tag);
+    return 2;
+  }
+  if (!a.out.empty()) {
+    std::error_code ec;
+    fs::create_directories(a.out, ec);
+    if (!fs::is_directory(a.out, ec)) {
+      std::fprintf(stderr, "%s: --out %s: cannot create directory\n", tag, a.out.c_str());
+      return 1;
+    }
+  }
+  install_stop_handlers();
+  Peer peer(a.domain, a.qos_file,
+            std::string(a.loopback ? qos::kParticipantLoopback : qos::kParticipant));
+  if (!peer.error.empty()) {
+    std::fprintf(stderr, "%s: %s\n", tag, peer.error.c_str());
+    return 1;
+  }
+  std::string err;
+  dds::Topic* t = peer.topic(
+      a.topic, dds::TypeSupport(new vision_msgs::msg::Detection2DArrayPubSubType()), &err);
+  if (t == nullptr) {
+    std::fprintf(stderr, "%s: --topic %s: %s\n", tag, a.topic.c_str(), err.c_str());
+    return 2;
+  }
+  dds::DataReader* r = peer.default_reader(t, 10);
+  if (r == nullptr) {
+    std::fprintf(stderr, "%s: DDS: cannot create the reader\n", tag);
+    return 1;
+  }
+  int got = 0;
+  auto last = std::chrono::steady_clock::now();
+  vision_msgs::msg::Detection2DArray d;
+  dds::SampleInfo info;
+  while (!g_stop.load() && (a.count == 0 || got < a.count)) {
+    if (a.timeout_s > 0 &&
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - last).count() >
+            a.timeout_s) {
+      break;
+    }
+    if (!r->wait_for_unread_message(eprosima::fastrtps::Duration_t(0, 100000000))) continue;
+    while (r->take_next_sample(&d, &info) == ReturnCode_t::RETCODE_OK) {
+      if (!info.valid_data) continue;
+      last = std::chrono::steady_clock::now();
+      ++got;
+      std::printf("%s\n", one_line(d).c_str());
+      std::fflush(stdout);
+      if (!a.out.empty()) {
+        const fs::path src = fs::path(a.images) / d.header().frame_id();
+        auto img = read_rgb(src.string());
+        if (!img) {
+          std::fprintf(stderr, "%s: no image for frame_id '%s': %s\n", tag,
+                       d.header().frame_id().c_str(), img.error().message.c_str());
+        } else {
+          const std::string dst = (fs::path(a.out) / (src.stem().string() + ".png")).string();
+          if (!write_annotated(*img, d, dst)) {
+            std::fprintf(stderr, "%s: %s: cannot write PNG\n", tag, dst.c_str());
+          }
+        }
+      }
+      if (a.count > 0 && got >= a.count) break;
+    }
+  }
+  return 0;
+}
+
+// --- demo --------------------------------------------------------------------------------
+
+struct DemoArgs {
+  std::string model = "models/workspace-mae-s";
+  std::string images;
+  std::string out = "demo-out";
+  int frames = 100;
+  double rate = 10.0;
+  int threads = 1;
+  std::string cpus;
+  int domain = -1;
+  int max_detections = 32;
+};
+
+struct Series {
+  std::vector<double> v;
+  double q(double p) const {
+    if (v.empty()) return 0.0;
+    std::vector<double> s = v;
+    std::sort(s.begin(), s.end());
+    const std::size_t k = std::min(
+        s.size() - 1, static_cast<std::size_t>(p * static_cast<double>(s.size() - 1) + 0.5));
+    return s[k];
+  }
+};
+
+int demo_command(const DemoArgs& a) {
+  const char* tag = "anomnovic demo";
+  std::error_code ec;
+  if (!fs::is_regular_file(fs::path(a.model) / "config.json", ec)) {
+    std::fprintf(stderr,
+                 "%s: --model %s: no MAE model there (config.json missing). The shipped "
+                 "workspace model (models/workspace-mae-s) is not in this checkout yet; pass "
+                 "--model DIR with any MAE model directory (config.json + model.safetensors).\n",
+                 tag, a.model.c_str());
+    return 1;
+  }
+  if (a.images.empty()) {
+    std::fprintf(stderr, "%s: --images DIR: required (a folder of frames to play)\n", tag);
+    return 2;
+  }
+  if (a.frames < 1 || !(a.rate > 0.0)) {
+    std::fprintf(stderr, "%s: --frames >= 1 and --rate > 0 expected, got %d and %g\n", tag,
+                 a.frames, a.rate);
+    return 2;
+  }
+  auto images = load_images(a.images, tag);
+  if (!images) {
+    std::fprintf(stderr, "%s: %s\n", tag, images.error().message.c_str());
+    return 1;
+  }
+  fs::create_directories(a.out, ec);
+  if (!fs::is_directory(a.out, ec)) {
+    std::fprintf(stderr, "%s: --out %s: cannot create directory\n", tag, a.out.c_str());
+    return 1;
+  }
+  install_stop_handlers();
+  NodeConfig cfg;
+  cfg.domain_id = a.domain >= 0 ? a.domain : 100 + static_cast<int>(getpid() % 100);
+  cfg.participant_profile = std::string(qos::kParticipantLoopback);
+  cfg.pipeline.model_dir = a.model;
+  cfg.pipeline.threads = a.threads;
+  cfg.pipeline.max_detections = a.max_detections;
+  if (!a.cpus.empty() && !runtime::parse_cpu_list(a.cpus, &cfg.pipeline.cpus)) {
+    std::fprintf(stderr, "%s: --cpus: expected a list like 0,1 or 0-1, got '%s'\n", tag,
+                 a.cpus.c_str());
+    return 2;
+  }
+  int max_w = 1, max_h = 1;
+  for (const auto& li : *images) {
+    max_w = std::max(max_w, li.image.width);
+    max_h = std::max(max_h, li.image.height);
+  }
+  cfg.pipeline.max_frame_width = max_w;
+  cfg.pipeline.max_frame_height = max_h;
+  auto node = DetectorNode::configure(cfg);
+  if (!node) {
+    std::fprintf(stderr, "%s: %s\n", tag, node.error().message.c_str());
+    return 1;
+  }
+  Peer peer(cfg.domain_id, "", std::string(qos::kParticipantLoopback));
+  if (!peer.error.empty()) {
+    std::fprintf(stderr, "%s: %s\n", tag, peer.error.c_str());
+    return 1;
+  }
+  std::string err;
+  dds::Topic* it =
+      peer.topic(cfg.image_topic, dds::TypeSupport(new sensor_msgs::msg::ImagePubSubType()), &err);
+  dds::Topic* dt =
+      peer.topic(cfg.detections_topic,
+                 dds::TypeSupport(new vision_msgs::msg::Detection2DArrayPubSubType()), &err);
+  dds::Topic* at =
+      peer.topic(cfg.anomaly_topic,
+                 dds::TypeSupport(new anomnovic_msgs::msg::AnomalyDetectionsPubSubType()), &err);
+  if (!it || !dt || !at) {
+    std::fprintf(stderr, "%s: %s\n", tag, err.c_str());
+    return 1;
+  }
+  dds::DataWriter* w = peer.camera_writer(it);
+  dds::DataReader* dr = peer.default_reader(dt, 100);
+  dds::DataReader* ar = peer.default_reader(at, 100);
+  if (!w || !dr || !ar) {
+    std::fprintf(stderr, "%s: DDS: cannot create the demo's writer / readers\n", tag);
+    return 1;
+  }
+  if (auto r = (*node)->activate(); !r) {
+    std::fprintf(stderr, "%s: %s\n", tag, r.error().message.c_str());
+    return 1;
+  }
+  std::fprintf(stderr,
+               "%s: domain %d (loopback), model %s (isa %s, %d threads), %zu images, %d "
+               "frames at %g Hz\n",
+               tag, cfg.domain_id, a.model.c_str(), kernels::to_string((*node)->pipeline().isa()),
+               (*node)->pipeline().threads(), images->size(), a.frames, a.rate);
+  if (!wait_writer_matched(w, 10.0)) {
+    std::fprintf(stderr, "%s: the component's camera reader did not match within 10 s\n", tag);
+    return 1;
+  }
+  // Let the detections readers match too (reliable, so nothing is lost once matched).
+  std::this_thread::sleep_for(300ms);
+
+  std::map<std::string, vision_msgs::msg::Detection2DArray> last_by_frame;
+  Series pre, mae, loc, node_total, e2e;
+  int n_det_msgs = 0;
+  auto drain = [&] {
+    vision_msgs::msg::Detection2DArray d;
+    anomnovic_msgs::msg::AnomalyDetections an;
+    dds::SampleInfo info;
+    while (dr->take_next_sample(&d, &info) == ReturnCode_t::RETCODE_OK) {
+      if (!info.valid_data) continue;
+      e2e.v.push_back((wall_seconds() - stamp_seconds(d.header().stamp())) * 1e3);
+      last_by_frame[d.header().frame_id()] = d;
+      ++n_det_msgs;
+    }
+    while (ar->take_next_sample(&an, &info) == ReturnCode_t::RETCODE_OK) {
+      if (!info.valid_data) continue;
+      pre.v.push_back(an.preprocess_ms());
+      mae.v.push_back(an.mae_ms());
+      loc.v.push_back(an.localize_ms());
+      node_total.v.push_back(an.total_ms());
+    }
+  };
+  const auto period = std::chrono::duration<double>(1.0 / a.rate);
+  auto next = std::chrono::steady_clock::now();
+  int sent = 0;
+  for (int k = 0; k < a.frames && !g_stop.load(); ++k) {
+    const LoadedImage& li = (*images)[static_cast<std::size_t>(k) % images->size()];
+    sensor_msgs::msg::Image m = to_message(li, li.name);
+    while (std::chrono::steady_clock::now() < next) {
+      drain();
+      std::this_thread::sleep_for(1ms);
+    }
+    next += std::chrono::duration_cast<std::chrono::steady_clock::duration>(period);
+    set_stamp_now(m);
+    w->write(&m);
+    ++sent;
+  }
+  // Drain: until every frame the component took is processed, dropped or rejected, and the
+  // detections have arrived (bounded: 10 s).
+  const auto end = std::chrono::steady_clock::now() + 10s;
+  while (std::chrono::steady_clock::now() < end && !g_stop.load()) {
+    drain();
+    const NodeCounters c = (*node)->counters();
+    if (c.frames_processed + c.frames_dropped + c.rejected_total() >= c.frames_in &&
+        static_cast<std::uint64_t>(n_det_msgs) >= c.frames_processed &&
+        pre.v.size() >= c.frames_processed) {
+      break;
+    }
+    std::this_thread::sleep_for(5ms);
+  }
+  (*node)->deactivate();
+  const NodeCounters c = (*node)->counters();
+
+  int written = 0;
+  for (const auto& li : *images) {
+    auto itd = last_by_frame.find(li.name);
+    if (itd == last_by_frame.end()) continue;
+    const std::string dst =
+        (fs::path(a.out) / (fs::path(li.name).stem().string() + ".png")).string();
+    if (write_annotated(li.image, itd->second, dst)) ++written;
+  }
+  nlohmann::json j;
+  j["model"] = a.model;
+  j["isa"] = kernels::to_string((*node)->pipeline().isa());
+  j["threads"] = (*node)->pipeline().threads();
+  j["frames_sent"] = sent;
+  j["frames_in"] = c.frames_in;
+  j["frames_processed"] = c.frames_processed;
+  j["frames_dropped"] = c.frames_dropped;
+  j["frames_rejected"] = c.rejected_total();
+  j["detection_messages"] = n_det_msgs;
+  std::printf("%-34s %9s %9s %9s %7s\n", "stage (ms)", "p50", "p90", "p99", "n");
+  const std::pair<const char*, const Series*> rows[] = {
+      {"preprocess", &pre},
+      {"mae", &mae},
+      {"localize", &loc},
+      {"component (received -> written)", &node_total},
+      {"end to end (stamp -> echo)", &e2e}};
+  for (const auto& [name, s] : rows) {
+    j["latency_ms"][name] = {
+        {"p50", s->q(0.5)}, {"p90", s->q(0.9)}, {"p99", s->q(0.99)}, {"n", s->v.size()}};
+    std::printf("%-34s %9.3f %9.3f %9.3f %7zu\n", name, s->q(0.5), s->q(0.9), s->q(0.99),
+                s->v.size());
+  }
+  std::printf(
+      "frames sent %d, component in %llu, processed %llu, dropped %llu, rejected %llu; "
+      "%d annotated frames in %s\n",
+      sent, static_cast<unsigned long long>(c.frames_in),
+      static_cast<unsigned long long>(c.frames_processed),
+      static_cast<unsigned long long>(c.frames_dropped),
+      static_cast<unsigned long long>(c.rejected_total()), written, a.out.c_str());
+  const std::string jpath = (fs::path(a.out) / "latency.json").string();
+  std::ofstream(jpath) << j.dump(2) << "\n";
+  if (c.frames_processed == 0) {
+    std::fprintf(stderr, "%s: no frame was processed\n", tag);
+    return 1;
+  }
+  return 0;
+}
+
+}  // namespace
+
+void add_dds_commands(CLI::App* app, int* exit_code) {
+  auto* run = app->add_subcommand("run", "The DDS component: sensor_msgs/Image -> detections");
+  auto ra = std::make_shared<RunArgs>();
+  run->add_option("--config", ra->config, "YAML config file (docs/component.md)")->required();
+  run->add_option("--duration", ra->duration_s, "stop after this many seconds (0: until signal)");
+  run->callback([ra, exit_code] { *exit_code = run_command(*ra); });
+
+  auto* play = app->add_subcommand("play", "Publish a folder of images as sensor_msgs/Image");
+  auto pa = std::make_shared<PlayArgs>();
+  play->add_option("--images", pa->images, "folder of images")->required();
+  play->add_option("--rate", pa->rate, "frames per second");
+  play->add_flag("--loop", pa->loop, "start over at the end");
+  play->add_option("--frames", pa->frames, "stop after N frames (loops as needed; 0: one pass)");
+  play->add_option("--topic", pa->topic, "ROS topic");
+  play->add_option("--domain", pa->domain, "DDS domain id");
+  play->add_option("--frame-id", pa->frame_id, "header.frame_id");
+  play->add_flag("--frame-id-from-file", pa->frame_id_from_file,
+                 "header.frame_id = the image's file name (echo --images draws on it)");
+  play->add_flag("--loopback", pa->loopback, "UDP on 127.0.0.1 only");
+  play->add_option("--qos-profiles", pa->qos_file, "Fast DDS XML profiles file");
+  play->add_option("--wait-match", pa->wait_match_s, "seconds to wait for a subscriber");
+  play->callback([pa, exit_code] { *exit_code = play_command(*pa); });
+
+  auto* echo = app->add_subcommand("echo", "Print detections, or draw them onto the images");
+  auto ea = std::make_shared<EchoArgs>();
+  echo->add_option("--topic", ea->topic, "ROS topic");
+  echo->add_option("--domain", ea->domain, "DDS domain id");
+  echo->add_option("--out", ea->out, "folder for annotated images (with --images)");
+  echo->add_option("--images", ea->images, "folder holding the images named by frame_id");
+  echo->add_option("--count", ea->count, "exit after N messages");
+  echo->add_option("--timeout", ea->timeout_s, "exit after S seconds without a message");
+  echo->add_flag("--loopback", ea->loopback, "UDP on 127.0.0.1 only");
+  echo->add_option("--qos-profiles", ea->qos_file, "Fast DDS XML profiles file");
+  echo->callback([ea, exit_code] { *exit_code = echo_command(*ea); });
+
+  auto* demo = app->add_subcommand("demo", "play -> run -> echo in one process on loopback");
+  auto da = std::make_shared<DemoArgs>();
+  demo->add_option("--model", da->model, "MAE model directory");
+  demo->add_option("--images", da->images, "folder of frames");
+  demo->add_option("--out", da->out, "folder for annotated frames and latency.json");
+  demo->add_option("--frames", da->frames, "frames to publish");
+  demo->add_option("--rate", da->rate, "frames per second");
+  demo->add_option("--threads", da->threads, "MAE workers including the processing thread");
+  demo->add_option("--cpus", da->cpus, "pin the workers, e.g. 0-1");
+  demo->add_option("--domain", da->domain, "DDS domain id (default: 100 + pid % 100)");
+  demo->add_option("--max-detections", da->max_detections, "boxes per frame");
+  demo->callback([da, exit_code] { *exit_code = demo_command(*da); });
+}
+
+}  // namespace anomnovic::component

@@ -1,0 +1,615 @@
+// The DDS component (dds_node.hpp) on real Fast DDS over UDP loopback (intraprocess delivery
+// off, so samples cross the transport): images from a ROS sensor-data writer -> detections;
+// bad frames counted by reason; keep-latest under overload; no heap allocation on the
+// processing thread; YAML config errors. Domain ids >= 60, distinct per test; every wait is
+// bounded.
+#include <fastrtps/attributes/LibrarySettingsAttributes.h>
+#include <fastrtps/xmlparser/XMLProfileManager.h>
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <fastdds/dds/domain/DomainParticipant.hpp>
+#include <fastdds/dds/domain/DomainParticipantFactory.hpp>
+#include <fastdds/dds/publisher/DataWriter.hpp>
+#include <fastdds/dds/publisher/Publisher.hpp>
+#include <fastdds/dds/subscriber/DataReader.hpp>
+#include <fastdds/dds/subscriber/SampleInfo.hpp>
+#include <fastdds/dds/subscriber/Subscriber.hpp>
+#include <fastdds/dds/topic/Topic.hpp>
+#include <filesystem>
+#include <fstream>
+#include <mutex>
+#include <random>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "alloc_counter.hpp"
+#include "anomnovic/component/dds_node.hpp"
+#include "anomnovic/component/node_config.hpp"
+#include "anomnovic/component/pipeline.hpp"
+#include "anomnovic/idl/ros_names.hpp"
+#include "anomnovic/qos/qos.hpp"
+#include "anomnovic_msgs/msg/AnomalyDetectionsPubSubTypes.h"
+#include "diagnostic_msgs/msg/DiagnosticArrayPubSubTypes.h"
+#include "random_mae.hpp"
+#include "run_command.hpp"
+#include "sensor_msgs/msg/ImagePubSubTypes.h"
+#include "vision_msgs/msg/Detection2DArrayPubSubTypes.h"
+
+namespace {
+
+namespace dds = eprosima::fastdds::dds;
+namespace fs = std::filesystem;
+using eprosima::fastrtps::types::ReturnCode_t;
+using namespace std::chrono_literals;
+using namespace anomnovic;
+using component::DetectorNode;
+using component::FrameReject;
+
+// Five ids per process, in [60, 230).
+int domain_id(int test) { return 60 + static_cast<int>(getpid() % 34) * 5 + test; }
+
+void load_once() {
+  static const std::string error = [] {
+    std::string e = qos::load_profiles(component::default_qos_profiles_file());
+    eprosima::fastrtps::LibrarySettingsAttributes lib;
+    lib.intraprocess_delivery = eprosima::fastrtps::INTRAPROCESS_OFF;
+    eprosima::fastrtps::xmlparser::XMLProfileManager::library_settings(lib);
+    return e;
+  }();
+  ASSERT_EQ(error, "");
+}
+
+template <class Pred>
+bool wait_until(Pred pred, std::chrono::steady_clock::duration timeout) {
+  const auto end = std::chrono::steady_clock::now() + timeout;
+  while (std::chrono::steady_clock::now() < end) {
+    if (pred()) return true;
+    std::this_thread::sleep_for(5ms);
+  }
+  return pred();
+}
+
+// The test's side: a camera writer (ROS sensor-data QoS) and ROS-default readers.
+struct Peer {
+  dds::DomainParticipant* participant = nullptr;
+  dds::Publisher* publisher = nullptr;
+  dds::Subscriber* subscriber = nullptr;
+  dds::DataWriter* camera = nullptr;
+  dds::DataReader* detections = nullptr;
+  dds::DataReader* anomalies = nullptr;
+  dds::DataReader* diagnostics = nullptr;
+
+  explicit Peer(int domain) {
+    participant = dds::DomainParticipantFactory::get_instance()->create_participant_with_profile(
+        domain, std::string(qos::kParticipantLoopback));
+    if (participant == nullptr) return;
+    publisher = participant->create_publisher(dds::PUBLISHER_QOS_DEFAULT);
+    subscriber = participant->create_subscriber(dds::SUBSCRIBER_QOS_DEFAULT);
+    dds::Topic* it = topic("/camera/image_raw", new sensor_msgs::msg::ImagePubSubType());
+    dds::Topic* dt =
+        topic("/anomnovic/detections", new vision_msgs::msg::Detection2DArrayPubSubType());
+    dds::Topic* at = topic("/anomnovic/anomaly_detections",
+                           new anomnovic_msgs::msg::AnomalyDetectionsPubSubType());
+    dds::Topic* gt = topic("/diagnostics", new diagnostic_msgs::msg::DiagnosticArrayPubSubType());
+    dds::DataWriterQos wq = publisher->get_default_datawriter_qos();
+    wq.reliability().kind = dds::BEST_EFFORT_RELIABILITY_QOS;
+    wq.durability().kind = dds::VOLATILE_DURABILITY_QOS;
+    wq.history().kind = dds::KEEP_LAST_HISTORY_QOS;
+    wq.history().depth = 5;
+    wq.endpoint().history_memory_policy =
+        eprosima::fastrtps::rtps::PREALLOCATED_WITH_REALLOC_MEMORY_MODE;
+    wq.data_sharing().off();
+    camera = publisher->create_datawriter(it, wq);
+    detections = reader(dt, 100);
+    anomalies = reader(at, 100);
+    diagnostics = reader(gt, 10);
+  }
+  ~Peer() {
+    if (participant == nullptr) return;
+    participant->delete_contained_entities();
+    dds::DomainParticipantFactory::get_instance()->delete_participant(participant);
+  }
+  dds::Topic* topic(const std::string& ros, eprosima::fastdds::dds::TopicDataType* t) {
+    dds::TypeSupport type(t);
+    type.register_type(participant);
+    return participant->create_topic(idl::ros_topic_to_dds(ros).name, type.get_type_name(),
+                                     dds::TOPIC_QOS_DEFAULT);
+  }
+  dds::DataReader* reader(dds::Topic* t, int depth) {
+    dds::DataReaderQos q = subscriber->get_default_datareader_qos();
+    q.reliability().kind = dds::RELIABLE_RELIABILITY_QOS;
+    q.durability().kind = dds::VOLATILE_DURABILITY_QOS;
+    q.history().kind = dds::KEEP_LAST_HISTORY_QOS;
+    q.history().depth = depth;
+    return subscriber->create_datareader(t, q);
+  }
+  bool matched() const {
+    dds::PublicationMatchedStatus ps;
+    dds::SubscriptionMatchedStatus ss, sa;
+    camera->get_publication_matched_status(ps);
+    detections->get_subscription_matched_status(ss);
+    anomalies->get_subscription_matched_status(sa);
+    return ps.current_count > 0 && ss.current_count > 0 && sa.current_count > 0;
+  }
+};
+
+sensor_msgs::msg::Image make_image(int w, int h, unsigned seed, std::int32_t sec,
+                                   const std::string& frame_id) {
+  sensor_msgs::msg::Image m;
+  m.header().stamp().sec(sec);
+  m.header().stamp().nanosec(123456789u);
+  m.header().frame_id(frame_id);
+  m.width(static_cast<std::uint32_t>(w));
+  m.height(static_cast<std::uint32_t>(h));
+  m.encoding("rgb8");
+  m.step(static_cast<std::uint32_t>(w) * 3);
+  std::vector<std::uint8_t> px(static_cast<std::size_t>(w) * h * 3);
+  std::mt19937 rng(seed);
+  for (int y = 0; y < h; ++y) {
+    for (int x = 0; x < w; ++x) {
+      std::uint8_t* p = &px[(static_cast<std::size_t>(y) * w + x) * 3];
+      const bool blob = x > w / 3 && x < w / 2 && y > h / 3 && y < h / 2;
+      p[0] = blob ? 250 : static_cast<std::uint8_t>(rng() % 64 + 96);
+      p[1] = blob ? 20 : static_cast<std::uint8_t>(rng() % 64 + 96);
+      p[2] = static_cast<std::uint8_t>(rng() % 64 + 80);
+    }
+  }
+  m.data(std::move(px));
+  return m;
+}
+
+void stamp_now(sensor_msgs::msg::Image& m) {
+  const auto ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                      std::chrono::system_clock::now().time_since_epoch())
+                      .count();
+  m.header().stamp().sec(static_cast<std::int32_t>(ns / 1000000000));
+  m.header().stamp().nanosec(static_cast<std::uint32_t>(ns % 1000000000));
+}
+
+double wall_s() {
+  return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
+}
+
+class ComponentTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    load_once();
+    dir_ = (fs::temp_directory_path() /
+            ("anomnovic_component_" + std::to_string(getpid()) + "_" +
+             ::testing::UnitTest::GetInstance()->current_test_info()->name()))
+               .string();
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+
+  // A tiny random MAE (64 px) with thresholds loose enough to give boxes.
+  component::NodeConfig config(int domain, int image_size = 64, int width = 32, int depth = 1) {
+    runtime::MaeConfig c;
+    c.image_size = image_size;
+    c.patch_size = 16;
+    c.enc_width = width;
+    c.enc_depth = depth;
+    c.enc_heads = 2;
+    c.dec_width = 32;
+    c.dec_depth = 1;
+    c.dec_heads = 2;
+    EXPECT_TRUE(anomnovic::testing::write_random_mae(c, dir_ + "/model", 3));
+    component::NodeConfig n;
+    n.domain_id = domain;
+    n.participant_profile = std::string(qos::kParticipantLoopback);
+    n.pipeline.model_dir = dir_ + "/model";
+    n.pipeline.max_detections = 8;
+    n.pipeline.max_frame_width = 640;
+    n.pipeline.max_frame_height = 480;
+    n.pipeline.localize.table_threshold = 0.3f;
+    n.pipeline.localize.anomaly_threshold = 0.3f;
+    n.pipeline.localize.recon_threshold = 0.3f;
+    n.pipeline.localize.min_area = 4;
+    n.diagnostics_period_s = 0.2;
+    return n;
+  }
+  std::string dir_;
+};
+
+TEST_F(ComponentTest, SensorDataImageGivesTheDetectionsOfPipelineProcess) {
+  const component::NodeConfig cfg = config(domain_id(0));
+  auto node = DetectorNode::configure(cfg);
+  ASSERT_TRUE(node) << node.error().message;
+  ASSERT_TRUE((*node)->activate());
+  Peer peer(cfg.domain_id);
+  ASSERT_NE(peer.camera, nullptr);
+  ASSERT_TRUE(wait_until([&] { return peer.matched(); }, 10s)) << "no match";
+
+  sensor_msgs::msg::Image img = make_image(320, 240, 1, 1700000123, "camera_color_optical_frame");
+  // The reference: Pipeline::process on the same pixels, separately configured.
+  auto ref = component::Pipeline::configure(cfg.pipeline);
+  ASSERT_TRUE(ref) << ref.error().message;
+  component::Detections want = ref->make_detections();
+  ASSERT_EQ(ref->process({320, 240, component::PixelFormat::kRgb8, 960, img.data().data()}, want),
+            component::ProcessStatus::kOk);
+  ASSERT_GT(want.count, 0) << "no boxes on the random model: the comparison would be void";
+
+  vision_msgs::msg::Detection2DArray got;
+  dds::SampleInfo info;
+  bool received = false;
+  for (int i = 0; i < 50 && !received; ++i) {  // best effort: resend until one arrives
+    ASSERT_TRUE(peer.camera->write(&img));
+    if (!peer.detections->wait_for_unread_message(eprosima::fastrtps::Duration_t(0, 200000000))) {
+      continue;
+    }
+    while (peer.detections->take_next_sample(&got, &info) == ReturnCode_t::RETCODE_OK) {
+      if (info.valid_data) received = true;
+    }
+  }
+  ASSERT_TRUE(received) << "no Detection2DArray within 50 tries";
+  EXPECT_EQ(got.header().stamp().sec(), 1700000123);
+  EXPECT_EQ(got.header().stamp().nanosec(), 123456789u);
+  EXPECT_EQ(got.header().frame_id(), "camera_color_optical_frame");
+  ASSERT_EQ(got.detections().size(), static_cast<std::size_t>(want.count));
+  for (int i = 0; i < want.count; ++i) {
+    const auto& d = got.detections()[static_cast<std::size_t>(i)];
+    const component::Box& b = want.boxes[static_cast<std::size_t>(i)];
+    EXPECT_EQ(d.header().frame_id(), "camera_color_optical_frame");
+    EXPECT_EQ(d.header().stamp().sec(), 1700000123);
+    EXPECT_EQ(d.bbox().center().position().x(), static_cast<double>(b.x) + 0.5 * b.w) << i;
+    EXPECT_EQ(d.bbox().center().position().y(), static_cast<double>(b.y) + 0.5 * b.h) << i;
+    EXPECT_EQ(d.bbox().size_x(), static_cast<double>(b.w)) << i;
+    EXPECT_EQ(d.bbox().size_y(), static_cast<double>(b.h)) << i;
+    ASSERT_EQ(d.results().size(), 1u);
+    EXPECT_EQ(d.results()[0].hypothesis().class_id(), "object");
+    EXPECT_EQ(d.results()[0].hypothesis().score(), static_cast<double>(b.score));
+    EXPECT_EQ(d.results()[0].pose().pose().orientation().w(), 1.0);
+  }
+  // The anomaly message of the same frame, with stage times.
+  anomnovic_msgs::msg::AnomalyDetections an;
+  ASSERT_TRUE(wait_until(
+      [&] {
+        while (peer.anomalies->take_next_sample(&an, &info) == ReturnCode_t::RETCODE_OK) {
+          if (info.valid_data) return true;
+        }
+        return false;
+      },
+      5s));
+  EXPECT_EQ(an.header().frame_id(), "camera_color_optical_frame");
+  EXPECT_EQ(an.image_width(), 320u);
+  EXPECT_EQ(an.image_height(), 240u);
+  EXPECT_EQ(an.detections().size(), static_cast<std::size_t>(want.count));
+  EXPECT_GT(an.mae_ms(), 0.0f);
+  EXPECT_GE(an.total_ms(), an.mae_ms());
+  // Diagnostics (every 0.2 s here): counters and state.
+  diagnostic_msgs::msg::DiagnosticArray diag;
+  bool have_diag = false;
+  ASSERT_TRUE(wait_until(
+      [&] {
+        while (peer.diagnostics->take_next_sample(&diag, &info) == ReturnCode_t::RETCODE_OK) {
+          if (!info.valid_data || diag.status().empty()) continue;
+          for (const auto& kv : diag.status()[0].values()) {
+            if (kv.key() == "frames_processed" && kv.value() != "0") have_diag = true;
+          }
+        }
+        return have_diag;
+      },
+      5s));
+  EXPECT_EQ(diag.status()[0].name(), "anomnovic: detector");
+  EXPECT_NE((*node)->health(), component::HealthState::kStale);
+
+  // Lifecycle: deactivate stops the flow, activate restarts it without re-configuring.
+  (*node)->deactivate();
+  EXPECT_FALSE((*node)->active());
+  const auto processed = (*node)->counters().frames_processed;
+  ASSERT_TRUE((*node)->activate());
+  ASSERT_TRUE(wait_until([&] { return peer.matched(); }, 10s));
+  EXPECT_TRUE(wait_until(
+      [&] {
+        peer.camera->write(&img);
+        std::this_thread::sleep_for(20ms);
+        return (*node)->counters().frames_processed > processed;
+      },
+      10s));
+}
+
+TEST_F(ComponentTest, BadFramesAreCountedByReasonAndTheNextValidFrameIsProcessed) {
+  component::NodeConfig cfg = config(domain_id(1));
+  cfg.pipeline.max_frame_height = 1024;  // lets the 32-bit-wrap frame reach the size check
+  auto node = DetectorNode::configure(cfg);
+  ASSERT_TRUE(node) << node.error().message;
+  ASSERT_TRUE((*node)->activate());
+  Peer peer(cfg.domain_id);
+  ASSERT_TRUE(wait_until([&] { return peer.matched(); }, 10s));
+
+  auto frame = [](std::uint32_t w, std::uint32_t h, const char* enc, std::uint32_t step,
+                  std::size_t bytes) {
+    sensor_msgs::msg::Image m;
+    m.header().frame_id("bad");
+    m.width(w);
+    m.height(h);
+    m.encoding(enc);
+    m.step(step);
+    m.data(std::vector<std::uint8_t>(bytes, 7));
+    return m;
+  };
+  struct Case {
+    const char* what;
+    sensor_msgs::msg::Image msg;
+    FrameReject reason;
+  };
+  std::vector<Case> cases;
+  cases.push_back({"unknown encoding", frame(8, 4, "yuv422", 24, 96), FrameReject::kEncoding});
+  cases.push_back({"zero width", frame(0, 4, "rgb8", 0, 96), FrameReject::kZeroSize});
+  cases.push_back({"zero height", frame(8, 0, "mono8", 8, 0), FrameReject::kZeroSize});
+  cases.push_back({"huge width", frame(5000, 1, "rgb8", 15000, 15000), FrameReject::kTooLarge});
+  cases.push_back({"empty data", frame(8, 4, "rgb8", 24, 0), FrameReject::kEmptyData});
+  cases.push_back({"step < width*3", frame(8, 4, "rgb8", 23, 92), FrameReject::kStepTooSmall});
+  cases.push_back({"step*height != size", frame(8, 4, "bgr8", 24, 95), FrameReject::kSizeMismatch});
+  // 4194305 * 1024 = 2^32 + 1024: a 32-bit product equals the 1024 data bytes.
+  cases.push_back(
+      {"32-bit wrap", frame(16, 1024, "rgb8", 4194305u, 1024), FrameReject::kSizeMismatch});
+  sensor_msgs::msg::Image good = make_image(160, 120, 2, 5, "good");
+
+  for (auto& c : cases) {
+    SCOPED_TRACE(c.what);
+    const component::NodeCounters before = (*node)->counters();
+    const auto idx = static_cast<std::size_t>(c.reason);
+    ASSERT_TRUE(wait_until(
+        [&] {
+          peer.camera->write(&c.msg);
+          std::this_thread::sleep_for(10ms);
+          return (*node)->counters().rejected[idx] > before.rejected[idx];
+        },
+        5s))
+        << "not rejected as " << component::to_string(c.reason);
+    const component::NodeCounters after = (*node)->counters();
+    for (std::size_t r = 0; r < after.rejected.size(); ++r) {
+      if (r != idx) {
+        EXPECT_EQ(after.rejected[r], before.rejected[r]) << "reason " << r;
+      }
+    }
+    EXPECT_EQ(after.frames_processed, before.frames_processed) << "a bad frame was processed";
+    // The next valid frame goes through.
+    ASSERT_TRUE(wait_until(
+        [&] {
+          peer.camera->write(&good);
+          std::this_thread::sleep_for(10ms);
+          return (*node)->counters().frames_processed > after.frames_processed;
+        },
+        5s));
+  }
+}
+
+// Records, on the processing thread, the stamp of each frame and that thread's heap calls.
+struct Recorder {
+  std::mutex mu;  // the test reads under it; the observer only stores into preallocated arrays
+  static constexpr int kMax = 4096;
+  std::vector<std::uint64_t> allocs = std::vector<std::uint64_t>(kMax);
+  std::vector<std::int64_t> stamps = std::vector<std::int64_t>(kMax);
+  std::vector<float> total_ms = std::vector<float>(kMax);
+  std::atomic<int> n{0};
+  static void observe(void* ctx, const component::Detections& d, std::int32_t sec,
+                      std::uint32_t nsec) noexcept {
+    auto* r = static_cast<Recorder*>(ctx);
+    const int k = r->n.load(std::memory_order_relaxed);
+    if (k >= kMax) return;
+    r->allocs[static_cast<std::size_t>(k)] = anomnovic::testing::thread_heap_allocations();
+    r->stamps[static_cast<std::size_t>(k)] = static_cast<std::int64_t>(sec) * 1000000000 + nsec;
+    r->total_ms[static_cast<std::size_t>(k)] = d.times.total_ms;
+    r->n.store(k + 1, std::memory_order_release);
+  }
+};
+
+TEST_F(ComponentTest, ProcessingThreadAllocatesNothingOver300Frames) {
+  const component::NodeConfig cfg = config(domain_id(2));
+  Recorder rec;
+  auto node = DetectorNode::configure(cfg, {&Recorder::observe, &rec});
+  ASSERT_TRUE(node) << node.error().message;
+  ASSERT_TRUE((*node)->activate());
+  Peer peer(cfg.domain_id);
+  ASSERT_TRUE(wait_until([&] { return peer.matched(); }, 10s));
+  sensor_msgs::msg::Image img = make_image(320, 240, 3, 0, "camera");
+  const int kWarmup = 20, kFrames = 300;
+  const auto end = std::chrono::steady_clock::now() + 60s;
+  while (rec.n.load() < kWarmup + kFrames + 1 && std::chrono::steady_clock::now() < end) {
+    stamp_now(img);
+    peer.camera->write(&img);
+    std::this_thread::sleep_for(4ms);
+  }
+  const int n = rec.n.load(std::memory_order_acquire);
+  ASSERT_GE(n, kWarmup + kFrames + 1) << "too few frames processed in 60 s";
+  const std::uint64_t a0 = rec.allocs[kWarmup];
+  const std::uint64_t a1 = rec.allocs[kWarmup + kFrames];
+  EXPECT_EQ(a1 - a0, 0u) << "heap calls on the processing thread over " << kFrames
+                         << " frames (preprocess, MAE, localize, serialize, DataWriter::write)";
+  // The per-thread counter does count (here, on the test's thread).
+  const std::uint64_t t0 = anomnovic::testing::thread_heap_allocations();
+  auto* probe = new std::vector<int>(100);
+  EXPECT_GE(anomnovic::testing::thread_heap_allocations() - t0, 2u);
+  delete probe;
+}
+
+TEST_F(ComponentTest, OverloadKeepsTheNewestFrameAndBoundsTheAge) {
+  // A slower model (224 px, width 256, 4 blocks) so 3x the processing rate is reachable.
+  component::NodeConfig cfg = config(domain_id(3), 224, 256, 4);
+  Recorder rec;
+  auto node = DetectorNode::configure(cfg, {&Recorder::observe, &rec});
+  ASSERT_TRUE(node) << node.error().message;
+  ASSERT_TRUE((*node)->activate());
+  Peer peer(cfg.domain_id);
+  ASSERT_TRUE(wait_until([&] { return peer.matched(); }, 10s));
+  sensor_msgs::msg::Image img = make_image(320, 240, 4, 0, "camera");
+  // Processing time: the mean of 10 frames sent one at a time.
+  for (int k = 0; k < 10; ++k) {
+    const int before = rec.n.load();
+    ASSERT_TRUE(wait_until(
+        [&] {
+          stamp_now(img);
+          peer.camera->write(&img);
+          return wait_until([&] { return rec.n.load() > before; }, 300ms);
+        },
+        10s));
+  }
+  double t_ms = 0;
+  for (int k = 0; k < 10; ++k) t_ms += rec.total_ms[static_cast<std::size_t>(rec.n.load() - 1 - k)];
+  t_ms /= 10;
+  const double period_ms = std::max(0.5, t_ms / 3.5);
+  std::printf("processing %.2f ms/frame; sending every %.2f ms for 2 s\n", t_ms, period_ms);
+  vision_msgs::msg::Detection2DArray d;
+  dds::SampleInfo info;
+  while (peer.detections->take_next_sample(&d, &info) == ReturnCode_t::RETCODE_OK) {
+  }
+  const component::NodeCounters c0 = (*node)->counters();
+  const int n0 = rec.n.load();
+  std::vector<double> ages;
+  std::int64_t last_sent = 0;
+  int sent = 0;
+  auto drain = [&] {
+    while (peer.detections->take_next_sample(&d, &info) == ReturnCode_t::RETCODE_OK) {
+      if (!info.valid_data) continue;
+      ages.push_back(wall_s() - (d.header().stamp().sec() + d.header().stamp().nanosec() * 1e-9));
+    }
+  };
+  const auto start = std::chrono::steady_clock::now();
+  auto next = start;
+  while (std::chrono::steady_clock::now() - start < 2s) {
+    stamp_now(img);
+    last_sent = static_cast<std::int64_t>(img.header().stamp().sec()) * 1000000000 +
+                img.header().stamp().nanosec();
+    peer.camera->write(&img);
+    ++sent;
+    next += std::chrono::microseconds(static_cast<int>(period_ms * 1000));
+    std::this_thread::sleep_until(next);
+    drain();
+  }
+  // Let the last frame finish.
+  wait_until(
+      [&] {
+        drain();
+        const auto c = (*node)->counters();
+        return c.frames_processed + c.frames_dropped + c.rejected_total() >= c.frames_in;
+      },
+      5s);
+  std::this_thread::sleep_for(200ms);
+  drain();
+  const component::NodeCounters c1 = (*node)->counters();
+  const std::uint64_t in = c1.frames_in - c0.frames_in;
+  const std::uint64_t processed = c1.frames_processed - c0.frames_processed;
+  const std::uint64_t dropped = c1.frames_dropped - c0.frames_dropped;
+  std::printf("sent %d, in %llu, processed %llu, dropped %llu\n", sent,
+              static_cast<unsigned long long>(in), static_cast<unsigned long long>(processed),
+              static_cast<unsigned long long>(dropped));
+  EXPECT_GE(static_cast<double>(in), 2.0 * static_cast<double>(processed))
+      << "the load was not >= 3x the processing rate";
+  EXPECT_GT(dropped, 0u);
+  EXPECT_EQ(in, processed + dropped) << "every frame taken is processed or counted as dropped";
+  // The newest frame is processed: the last one processed is the last one sent, up to the
+  // frames the transport itself lost (best effort).
+  const int n1 = rec.n.load();
+  ASSERT_GT(n1, n0);
+  const std::int64_t last_processed = rec.stamps[static_cast<std::size_t>(n1 - 1)];
+  const std::uint64_t lost_in_transport = static_cast<std::uint64_t>(sent) - in;
+  if (lost_in_transport == 0) {
+    EXPECT_EQ(last_processed, last_sent) << "the newest frame was not the last processed";
+  } else {
+    EXPECT_GT(last_processed,
+              last_sent - static_cast<std::int64_t>((lost_in_transport + 1) * period_ms * 1.5e6));
+  }
+  // Age of each processed frame at the subscriber: at most one frame waiting plus one in
+  // processing (and transport). A FIFO would reach ~(1 - 1/3.5) * 2 s = 1.4 s here. p90 is held
+  // to that bound; the worst case gets slack for a descheduled thread on a shared machine.
+  ASSERT_FALSE(ages.empty());
+  std::sort(ages.begin(), ages.end());
+  const double worst = ages.back();
+  const double p90 = ages[ages.size() * 9 / 10];
+  const double bound_s = (4.0 * t_ms + 150.0) * 1e-3;
+  std::printf("age of processed frames: p90 %.1f ms, worst %.1f ms (bounds %.1f / 600 ms), %zu\n",
+              p90 * 1e3, worst * 1e3, bound_s * 1e3, ages.size());
+  EXPECT_LT(p90, bound_s);
+  EXPECT_LT(worst, 0.6);
+}
+
+TEST(NodeConfigYaml, GoodFileParsesAndPathsAreRelativeToIt) {
+  const std::string yaml = R"(
+domain_id: 42
+topics: {image: /cam/front/image_raw, detections: /perception/dets}
+model: {mae: models/m}
+pipeline: {max_detections: 5, threads: 2, cpus: [0, 1], placement: static,
+           max_frame_width: 800, max_frame_height: 600}
+localize: {table_threshold: 0.4, connectivity: 4, recon_channel_weight: [0.2, 0.3, 0.4]}
+health: {stale_after_s: 3}
+)";
+  auto c = component::parse_node_config(yaml, "/etc/anomnovic/node.yaml");
+  ASSERT_TRUE(c) << c.error().message;
+  EXPECT_EQ(c->domain_id, 42);
+  EXPECT_EQ(c->image_topic, "/cam/front/image_raw");
+  EXPECT_EQ(c->anomaly_topic, "/anomnovic/anomaly_detections");  // default kept
+  EXPECT_EQ(c->pipeline.model_dir, "/etc/anomnovic/models/m");
+  EXPECT_EQ(c->pipeline.max_detections, 5);
+  EXPECT_EQ(c->pipeline.cpus, (std::vector<int>{0, 1}));
+  EXPECT_EQ(c->pipeline.placement, runtime::Placement::kStatic);
+  EXPECT_EQ(c->pipeline.max_frame_width, 800);
+  EXPECT_FLOAT_EQ(c->pipeline.localize.table_threshold, 0.4f);
+  EXPECT_EQ(c->pipeline.localize.connectivity, 4);
+  EXPECT_FLOAT_EQ(c->pipeline.localize.recon_channel_weight[2], 0.4f);
+  EXPECT_DOUBLE_EQ(c->stale_after_s, 3.0);
+}
+
+TEST(NodeConfigYaml, EveryBadFieldIsNamed) {
+  struct Case {
+    const char* yaml;
+    const char* must_contain;
+  };
+  const Case cases[] = {
+      {"model: {mae: m}\ndomain_id: 300\n", "domain_id: expected an integer in [0, 232], got 300"},
+      {"model: {mae: m}\ndomain_id: abc\n", "domain_id: expected an integer"},
+      {"domain_id: 1\n", "model.mae: missing"},
+      {"model: {mae: m}\ntopics: {image: \"camera//raw\"}\n", "topics.image"},
+      {"model: {mae: m}\npipeline: {max_detections: 0}\n", "pipeline.max_detections"},
+      {"model: {mae: m}\npipeline: {threads: 2, cpus: \"0-2\"}\n", "pipeline.cpus"},
+      {"model: {mae: m}\npipeline: {cpus: \"zero\"}\n", "pipeline.cpus"},
+      {"model: {mae: m}\npipeline: {placement: random}\n", "pipeline.placement"},
+      {"model: {mae: m}\npipeline: {max_detection: 3}\n", "pipeline.max_detection: unknown key"},
+      {"model: {mae: m}\nlocalize: {table_threshold: high}\n", "localize.table_threshold"},
+      {"model: {mae: m}\nlocalize: {connectivity: 6}\n", "connectivity"},
+      {"model: {mae: m}\nlocalize: {recon_channel_weight: [1, 2]}\n",
+       "localize.recon_channel_weight"},
+      {"model: {mae: m}\nhealth: {stale_after_s: 0}\n", "health.stale_after_s"},
+      {"model: {mae: m}\nqos: {participant: [a]}\n", "qos.participant"},
+      {"model: {mae: m}\nextra: 1\n", "extra: unknown key"},
+      {"model: m\n", "model: expected a map"},
+      {"- a\n- b\n", "expected a YAML map"},
+      {"model: {mae: m\n", "not valid YAML"},
+  };
+  for (const auto& c : cases) {
+    auto r = component::parse_node_config(c.yaml, "cfg.yaml");
+    ASSERT_FALSE(r) << c.yaml;
+    EXPECT_NE(r.error().message.find(c.must_contain), std::string::npos)
+        << c.yaml << " -> " << r.error().message;
+    EXPECT_EQ(r.error().message.rfind("cfg.yaml", 0), 0u) << r.error().message;
+  }
+}
+
+TEST(NodeCli, RunAndDemoRefuseBadInputWithAClearMessage) {
+  const std::string dir =
+      (fs::temp_directory_path() / ("anomnovic_node_cli_" + std::to_string(getpid()))).string();
+  fs::create_directories(dir);
+  std::ofstream(dir + "/bad.yaml") << "model: {mae: no-such-model}\npipeline: {threads: 0}\n";
+  auto r = anomnovic::testing::run_command(std::string(ANOMNOVIC_CLI_PATH) + " run --config " +
+                                           dir + "/bad.yaml");
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("pipeline.threads"), std::string::npos) << r.output;
+  std::ofstream(dir + "/missing.yaml") << "model: {mae: no-such-model}\n";
+  r = anomnovic::testing::run_command(std::string(ANOMNOVIC_CLI_PATH) + " run --config " + dir +
+                                      "/missing.yaml");
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("no-such-model"), std::string::npos) << r.output;
+  r = anomnovic::testing::run_command(std::string(ANOMNOVIC_CLI_PATH) + " demo --model " + dir +
+                                      "/nope --images " + dir);
+  EXPECT_NE(r.exit_code, 0);
+  EXPECT_NE(r.output.find("no MAE model there"), std::string::npos) << r.output;
+  fs::remove_all(dir);
+}
+
+}  // namespace
