@@ -111,6 +111,14 @@ const fs::path& data_dir() {
   return dir;
 }
 
+// Removes the generated data directory after the last test.
+class RemoveDataDir : public ::testing::Environment {
+ public:
+  void TearDown() override { fs::remove_all(data_dir()); }
+};
+[[maybe_unused]] ::testing::Environment* const kRemoveDataDir =
+    ::testing::AddGlobalTestEnvironment(new RemoveDataDir);
+
 fs::path fresh_dir(const std::string& name) {
   const fs::path p =
       fs::temp_directory_path() / ("anomnovic_ws_" + name + "_" + std::to_string(getpid()));

@@ -17,11 +17,10 @@ using runtime::Status;
 namespace {
 
 constexpr double kPi = 3.14159265358979323846;
-constexpr double kTextureTileM = 1.0;   // the texture's width spans 1 m of table
-constexpr double kBgAzMinDeg = -110.0;  // background photo: azimuth range (left to right)
-constexpr double kBgAzMaxDeg = 110.0;
-constexpr double kBgElMinDeg = -90.0;  // elevation range (bottom to top)
-constexpr double kBgElMaxDeg = 35.0;
+constexpr double kTextureTileM = 1.0;  // the texture's width spans 1 m of table
+// Background photo by ray direction: stereographic projection about the direction 50 deg below
+// the forward horizon (conformal, no pole in view); the photo's width spans 2 tan(45 deg).
+constexpr double kBgCentreDepressionDeg = 50.0;
 constexpr double kFrontClipM = 0.05;        // table polygon: keep z_c >= 5 cm
 constexpr double kReferenceWidth = 1920.0;  // blur sigmas are given at this width
 
@@ -120,12 +119,19 @@ inline void sample_wrap(const cv::Mat& m, double x, double y, float* out) {
   }
 }
 
-// Bilinear, clamped.
-inline void sample_clamp(const cv::Mat& m, double x, double y, float* out) {
-  x = std::clamp(x, 0.0, m.cols - 1.0);
-  y = std::clamp(y, 0.0, m.rows - 1.0);
-  const int x0 = std::min(static_cast<int>(x), m.cols - 1),
-            y0 = std::min(static_cast<int>(y), m.rows - 1);
+// Bilinear, mirrored at the borders (no streaks where the view leaves the photo).
+inline double reflect(double x, int n) {
+  const double period = 2.0 * (n - 1);
+  if (period <= 0) return 0;
+  x = std::fmod(std::abs(x), period);
+  return x > n - 1 ? period - x : x;
+}
+
+inline void sample_reflect(const cv::Mat& m, double x, double y, float* out) {
+  x = reflect(x, m.cols);
+  y = reflect(y, m.rows);
+  const int x0 = std::min(static_cast<int>(x), m.cols - 1);
+  const int y0 = std::min(static_cast<int>(y), m.rows - 1);
   const int x1 = std::min(x0 + 1, m.cols - 1), y1 = std::min(y0 + 1, m.rows - 1);
   const float ax = static_cast<float>(x - x0), ay = static_cast<float>(y - y0);
   const std::uint8_t* r0 = m.ptr<std::uint8_t>(y0);
@@ -235,8 +241,9 @@ FrameSpec sample_frame(const WorkspaceParams& params, int index, int num_texture
         Eigen::Vector2d xy;
         const Eigen::Vector2d uv(sr.u(0.12, 0.88) * cam.width, sr.u(0.15, 0.9) * cam.height);
         if (!pixel_to_table(cam, ext, uv, &xy)) continue;
-        if (xy.x() < table.x_min + 0.04 || xy.x() > table.x_max - 0.04 ||
-            xy.y() < table.y_min + 0.04 || xy.y() > table.y_max - 0.04) {
+        const double margin = std::max(0.04, 0.5 * p.size_m);  // the object stays on the table
+        if (xy.x() < table.x_min + margin || xy.x() > table.x_max - margin ||
+            xy.y() < table.y_min + margin || xy.y() > table.y_max - margin) {
           continue;
         }
         p.x = xy.x();
@@ -594,9 +601,10 @@ RenderedFrame WorkspaceRenderer::render(const FrameSpec& s, bool keep_visible_ma
   img.create(H, W, CV_32FC3);
   const double ppm = tex.cols / kTextureTileM;
   const float bg_gain = static_cast<float>(s.background_gain);
-  const double az_scale = bg.cols / ((kBgAzMaxDeg - kBgAzMinDeg) * kPi / 180.0);
-  const double el_scale = bg.rows / ((kBgElMaxDeg - kBgElMinDeg) * kPi / 180.0);
-  const double az0 = kBgAzMinDeg * kPi / 180.0, el1 = kBgElMaxDeg * kPi / 180.0;
+  const float beta = static_cast<float>(kBgCentreDepressionDeg * kPi / 180.0);
+  const float cy_ = std::cos(beta), cz_ = -std::sin(beta);  // centre direction (0, cy_, cz_)
+  const float uy_ = std::sin(beta), uz_ = std::cos(beta);   // photo "up" (0, uy_, uz_)
+  const float half_w = 0.5f * bg.cols, half_h = 0.5f * bg.rows;
   for (int y = 0; y < H; ++y) {
     auto* o = img.ptr<cv::Vec3f>(y);
     const float* ray = rays_.data() + static_cast<std::size_t>(y) * W * 3;
@@ -614,10 +622,10 @@ RenderedFrame WorkspaceRenderer::render(const FrameSpec& s, bool keep_visible_ma
           continue;
         }
       }
-      const float az = std::atan2(d.x(), d.y());
-      const float el = std::asin(std::clamp(d.z(), -1.0f, 1.0f));
+      const float inv = 1.0f / std::max(1e-3f, 1.0f + d.y() * cy_ + d.z() * cz_);
+      const float q1 = d.x() * inv, q2 = (d.y() * uy_ + d.z() * uz_) * inv;
       float c[3];
-      sample_clamp(bg, (az - az0) * az_scale, (el1 - el) * el_scale, c);
+      sample_reflect(bg, half_w * (1.0f + q1) - 0.5f, half_h - half_w * q2 - 0.5f, c);
       for (int k = 0; k < 3; ++k) px[k] = c[k] * bg_gain;
     }
   }
