@@ -245,6 +245,26 @@ Expected<State> load_checkpoint(TorchMae& model, torch::optim::Optimizer& opt,
 
 }  // namespace
 
+Result write_sample_sheet(const std::vector<Sample>& samples, const std::string& path) {
+  const int n = std::min<int>(8, static_cast<int>(samples.size()));
+  if (n == 0) return {};
+  const int s = samples[0].input.rows;
+  cv::Mat sheet(4 * s, n * s, CV_8UC3, cv::Scalar::all(0));
+  for (int i = 0; i < n; ++i) {
+    const Sample& smp = samples[static_cast<std::size_t>(i)];
+    cv::Mat t3, a3;
+    cv::cvtColor(smp.table, t3, cv::COLOR_GRAY2RGB);
+    cv::cvtColor(smp.anomaly, a3, cv::COLOR_GRAY2RGB);
+    smp.input.copyTo(sheet(cv::Rect(i * s, 0, s, s)));
+    smp.target.copyTo(sheet(cv::Rect(i * s, s, s, s)));
+    t3.copyTo(sheet(cv::Rect(i * s, 2 * s, s, s)));
+    a3.copyTo(sheet(cv::Rect(i * s, 3 * s, s, s)));
+  }
+  cv::cvtColor(sheet, sheet, cv::COLOR_RGB2BGR);
+  if (!cv::imwrite(path, sheet)) return make_error(Status::kIoError, path + ": cannot write");
+  return {};
+}
+
 Result train_mae(const MaeTrainConfig& cfg_in) {
   MaeTrainConfig cfg = cfg_in;
   cfg.augment.out_size = cfg.model.image_size;
@@ -315,6 +335,10 @@ Result train_mae(const MaeTrainConfig& cfg_in) {
     }
   }
   const Batch val = to_batch(val_samples, cfg.model);
+  if (auto r = write_sample_sheet(val_samples, (fs::path(cfg.out_dir) / "samples.png").string());
+      !r) {
+    return r;
+  }
 
   const bool tty = isatty(fileno(stderr));
   const auto run_start = std::chrono::steady_clock::now();

@@ -72,6 +72,10 @@ struct MaeTrainConfig {
   bool resume = false;
 };
 
+// Up to 8 samples as one PNG: rows input, target, table target, anomaly target (written to
+// out_dir/samples.png at the start of training, to check the augmentation by eye).
+runtime::Result write_sample_sheet(const std::vector<Sample>& samples, const std::string& path);
+
 // Trains (or resumes from out_dir/checkpoint), writing per epoch: out_dir/checkpoint/
 // (model.pt, optimizer.pt, state.json, atomically replaced), out_dir/model/ (config.json +
 // model.safetensors, what the runtime loads) and a line of out_dir/train_log.jsonl. Progress
