@@ -11,6 +11,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <random>
+#include <set>
 
 #include "anomnovic/training/camera.hpp"
 #include "anomnovic/training/workspace.hpp"
@@ -378,6 +379,7 @@ TEST_F(Render, ArmsOccludeObjectsAndDropThemBelowAQuarter) {
   s.arms = {arm};
   const RenderedFrame covered = r.render(s, true);
   EXPECT_TRUE(covered.boxes.empty());
+  EXPECT_EQ(cv::countNonZero(covered.mask != clear.mask), 0);  // the mask ignores occluders
   EXPECT_EQ(cv::countNonZero(dominant(covered.rgb, 0, 60)), 0);
   // A thin one over the object's upper part: kept, with a box that shrinks to the visible rows.
   arm.joints = {{-0.9, 0.45, 0.03}, {0.3, 0.45, 0.03}};
@@ -459,6 +461,29 @@ TEST_F(Render, SameSpecSameImage) {
   EXPECT_NE(s0.scene, s5.scene);
   EXPECT_GE(s0.objects.size(), 2u);
   EXPECT_LE(s0.objects.size(), 12u);
+}
+
+TEST(SampleFrame, TrainPosesCycleTheGridWithSmallJitter) {
+  WorkspaceParams p;
+  p.seed = 42;
+  std::set<int> arms;
+  for (int i = 0; i < 3 * kGridCells; ++i) {
+    const FrameSpec s = sample_frame(p, i, 3, 4, 0);
+    EXPECT_EQ(s.grid_cell, i % kGridCells);
+    const HeadPose g = grid_pose(s.grid_cell);
+    EXPECT_LE(std::abs(s.pose.pan_deg - g.pan_deg), 1.5);
+    EXPECT_LE(std::abs(s.pose.tilt_deg - g.tilt_deg), 1.0);
+    EXPECT_TRUE(s.objects.empty());
+    EXPECT_GE(s.background, 0);
+    EXPECT_LT(s.background, 4);
+    EXPECT_EQ(s.texture, 0);  // the workspace's table
+    arms.insert(static_cast<int>(s.arms.size()));
+  }
+  EXPECT_EQ(arms, (std::set<int>{0, 1, 2}));
+  p.texture = -1;  // --texture random
+  std::set<int> tex;
+  for (int i = 0; i < 40; ++i) tex.insert(sample_frame(p, i, 3, 4, 0).texture);
+  EXPECT_EQ(tex.size(), 3u);
 }
 
 // ---- CLI -----------------------------------------------------------------------------------
