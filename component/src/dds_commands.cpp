@@ -200,6 +200,7 @@ bool write_annotated(const RgbImage& image, const vision_msgs::msg::Detection2DA
   cv::Mat bgr;
   cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
   const int thick = std::max(1, image.width / 400);
+  const double font = std::max(0.5, image.width / 1280.0);
   for (const auto& det : d.detections()) {
     const auto& b = det.bbox();
     const double x0 = b.center().position().x() - 0.5 * b.size_x();
@@ -215,8 +216,8 @@ bool write_annotated(const RgbImage& image, const vision_msgs::msg::Detection2DA
                     det.results()[0].hypothesis().score());
       label = buf;
     }
-    cv::putText(bgr, label, cv::Point(r.x + 2, std::max(12, r.y - 4)), cv::FONT_HERSHEY_SIMPLEX,
-                0.5, cv::Scalar(0, 0, 255), 1, cv::LINE_AA);
+    cv::putText(bgr, label, cv::Point(r.x + 2, std::max(static_cast<int>(24 * font), r.y - 4)),
+                cv::FONT_HERSHEY_SIMPLEX, font, cv::Scalar(0, 0, 255), thick, cv::LINE_AA);
   }
   try {
     return cv::imwrite(path, bgr);

@@ -24,6 +24,7 @@
 #include <fstream>
 #include <mutex>
 #include <random>
+#include <sstream>
 #include <string>
 #include <thread>
 #include <vector>
@@ -51,8 +52,8 @@ using namespace anomnovic;
 using component::DetectorNode;
 using component::FrameReject;
 
-// Five ids per process, in [60, 230).
-int domain_id(int test) { return 60 + static_cast<int>(getpid() % 34) * 5 + test; }
+// Six ids per process, in [60, 228).
+int domain_id(int test) { return 60 + static_cast<int>(getpid() % 28) * 6 + test; }
 
 void load_once() {
   static const std::string error = [] {
@@ -588,6 +589,85 @@ TEST(NodeConfigYaml, EveryBadFieldIsNamed) {
     EXPECT_NE(r.error().message.find(c.must_contain), std::string::npos)
         << c.yaml << " -> " << r.error().message;
     EXPECT_EQ(r.error().message.rfind("cfg.yaml", 0), 0u) << r.error().message;
+  }
+}
+
+// Writes `n` PNG frames (160 x 120) named f00.png ... into dir.
+void write_frames(const std::string& dir, int n) {
+  fs::create_directories(dir);
+  for (int k = 0; k < n; ++k) {
+    sensor_msgs::msg::Image m = make_image(160, 120, 10u + static_cast<unsigned>(k), 0, "");
+    const std::string path = dir + "/f" + std::to_string(100 + k).substr(1) + ".ppm";
+    std::ofstream o(path, std::ios::binary);
+    o << "P6\n160 120\n255\n";
+    o.write(reinterpret_cast<const char*>(m.data().data()),
+            static_cast<std::streamsize>(m.data().size()));
+  }
+}
+
+class ComponentCliTest : public ComponentTest {};
+
+// Three processes on one domain: `run` (stopped by SIGTERM), `play` (frame_id = file name),
+// `echo` (prints and draws the detections onto the played images).
+TEST_F(ComponentCliTest, RunPlayEchoAcrossProcessesAndSigtermStopsRun) {
+  const component::NodeConfig cfg = config(domain_id(4));
+  write_frames(dir_ + "/frames", 4);
+  const std::string d = std::to_string(cfg.domain_id);
+  std::ofstream(dir_ + "/node.yaml") << "domain_id: " << d
+                                     << "\nqos: {participant: anomnovic_participant_loopback}\n"
+                                        "model: {mae: model}\n"
+                                        "pipeline: {max_frame_width: 640, max_frame_height: 480}\n"
+                                        "localize: {table_threshold: 0.3, anomaly_threshold: 0.3, "
+                                        "recon_threshold: 0.3, min_area: 4}\n";
+  const std::string a = ANOMNOVIC_CLI_PATH;
+  const std::string script =
+      "cd " + dir_ + "; " + a + " run --config node.yaml --duration 60 > run.log 2>&1 & RP=$!; " +
+      a + " echo --domain " + d + " --loopback --count 5 --timeout 20 --images frames --out drawn" +
+      " > echo.log 2>&1 & EP=$!; sleep 1; " + a + " play --images frames --rate 20 --frames 60" +
+      " --domain " + d + " --loopback --frame-id-from-file > play.log 2>&1; wait $EP; " +
+      "kill -TERM $RP; wait $RP; echo run_rc=$?";
+  const auto r = anomnovic::testing::run_command("timeout 90 sh -c '" + script + "'");
+  auto slurp = [&](const std::string& f) {
+    std::ifstream in(dir_ + "/" + f);
+    return std::string(std::istreambuf_iterator<char>(in), {});
+  };
+  const std::string run_log = slurp("run.log"), echo_log = slurp("echo.log");
+  EXPECT_NE(r.output.find("run_rc=0"), std::string::npos) << r.output << run_log;
+  EXPECT_NE(run_log.find("stopped: frames in"), std::string::npos) << run_log;
+  EXPECT_EQ(run_log.find("processed 0,"), std::string::npos) << run_log;
+  // Five lines "<sec>.<nsec> fNN.ppm <n> [x y w h object score]...".
+  int lines = 0;
+  std::istringstream es(echo_log);
+  for (std::string line; std::getline(es, line);) {
+    if (line.find(" f0") == std::string::npos) continue;
+    ++lines;
+    EXPECT_NE(line.find(".ppm "), std::string::npos) << line;
+  }
+  EXPECT_EQ(lines, 5) << echo_log << slurp("play.log");
+  int drawn = 0;
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(dir_ + "/drawn", ec)) {
+    drawn += e.path().extension() == ".png" ? 1 : 0;
+  }
+  EXPECT_GE(drawn, 1);
+}
+
+TEST_F(ComponentCliTest, DemoWritesAnnotatedFramesAndALatencySummary) {
+  const component::NodeConfig cfg = config(domain_id(5));
+  write_frames(dir_ + "/frames", 3);
+  const auto r = anomnovic::testing::run_command(
+      "timeout 90 " + std::string(ANOMNOVIC_CLI_PATH) + " demo --model " + cfg.pipeline.model_dir +
+      " --images " + dir_ + "/frames --out " + dir_ + "/out --frames 12 --rate 20 --domain " +
+      std::to_string(cfg.domain_id));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  EXPECT_NE(r.output.find("end to end (stamp -> echo)"), std::string::npos) << r.output;
+  std::ifstream in(dir_ + "/out/latency.json");
+  ASSERT_TRUE(in);
+  const std::string json(std::istreambuf_iterator<char>(in), {});
+  EXPECT_NE(json.find("\"frames_processed\""), std::string::npos) << json;
+  EXPECT_NE(json.find("\"mae\""), std::string::npos) << json;
+  for (const char* f : {"f00.png", "f01.png", "f02.png"}) {
+    EXPECT_TRUE(fs::exists(dir_ + "/out/" + f)) << f << "\n" << r.output;
   }
 }
 
