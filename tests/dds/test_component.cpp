@@ -212,6 +212,7 @@ class ComponentTest : public ::testing::Test {
     n.pipeline.localize.recon_threshold = 0.3f;
     n.pipeline.localize.min_area = 4;
     n.diagnostics_period_s = 0.2;
+    n.stale_after_s = 0.6;
     return n;
   }
   std::string dir_;
@@ -225,6 +226,8 @@ TEST_F(ComponentTest, SensorDataImageGivesTheDetectionsOfPipelineProcess) {
   Peer peer(cfg.domain_id);
   ASSERT_NE(peer.camera, nullptr);
   ASSERT_TRUE(wait_until([&] { return peer.matched(); }, 10s)) << "no match";
+  std::this_thread::sleep_for(300ms);  // > one diagnostics period, no frame yet
+  EXPECT_EQ((*node)->health(), component::HealthState::kStale);
 
   sensor_msgs::msg::Image img = make_image(320, 240, 1, 1700000123, "camera_color_optical_frame");
   // The reference: Pipeline::process on the same pixels, separately configured.
@@ -297,7 +300,20 @@ TEST_F(ComponentTest, SensorDataImageGivesTheDetectionsOfPipelineProcess) {
       },
       5s));
   EXPECT_EQ(diag.status()[0].name(), "anomnovic: detector");
-  EXPECT_NE((*node)->health(), component::HealthState::kStale);
+  EXPECT_EQ((*node)->health(), component::HealthState::kOk);
+  // No frame for longer than stale_after_s (0.6 s): STALE, also on the topic (level 3).
+  EXPECT_TRUE(wait_until([&] { return (*node)->health() == component::HealthState::kStale; }, 3s));
+  EXPECT_TRUE(wait_until(
+      [&] {
+        while (peer.diagnostics->take_next_sample(&diag, &info) == ReturnCode_t::RETCODE_OK) {
+          if (info.valid_data && !diag.status().empty() && diag.status()[0].level() == 3 &&
+              diag.status()[0].message() == "STALE") {
+            return true;
+          }
+        }
+        return false;
+      },
+      3s));
 
   // Lifecycle: deactivate stops the flow, activate restarts it without re-configuring.
   (*node)->deactivate();
@@ -472,6 +488,7 @@ TEST_F(ComponentTest, OverloadKeepsTheNewestFrameAndBoundsTheAge) {
       ages.push_back(wall_s() - (d.header().stamp().sec() + d.header().stamp().nanosec() * 1e-9));
     }
   };
+  bool saw_degraded = false;  // > half of the frames of a diagnostics period dropped
   const auto start = std::chrono::steady_clock::now();
   auto next = start;
   while (std::chrono::steady_clock::now() - start < 2s) {
@@ -483,6 +500,7 @@ TEST_F(ComponentTest, OverloadKeepsTheNewestFrameAndBoundsTheAge) {
     next += std::chrono::microseconds(static_cast<int>(period_ms * 1000));
     std::this_thread::sleep_until(next);
     drain();
+    if ((*node)->health() == component::HealthState::kDegraded) saw_degraded = true;
   }
   // Let the last frame finish.
   wait_until(
@@ -504,6 +522,7 @@ TEST_F(ComponentTest, OverloadKeepsTheNewestFrameAndBoundsTheAge) {
   EXPECT_GE(static_cast<double>(in), 2.0 * static_cast<double>(processed))
       << "the load was not >= 3x the processing rate";
   EXPECT_GT(dropped, 0u);
+  EXPECT_TRUE(saw_degraded) << "health never DEGRADED while most frames were dropped";
   EXPECT_EQ(in, processed + dropped) << "every frame taken is processed or counted as dropped";
   // The newest frame is processed: the last one processed is the last one sent, up to the
   // frames the transport itself lost (best effort).
