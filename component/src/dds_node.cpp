@@ -511,8 +511,18 @@ runtime::Expected<std::unique_ptr<DetectorNode>> DetectorNode::configure(const N
   if (std::string e = qos::load_profiles(c.qos_profiles_file, required); !e.empty()) {
     return runtime::make_error(Status::kInvalidArgument, e);
   }
-  // The pipeline's configuring thread is not the processing thread: that one pins itself.
+  // The pipeline's configuring thread is not the processing thread: that one pins itself to
+  // cpus[0] at activate(); check now that it can.
   c.pipeline.pin_caller = false;
+  if (!c.pipeline.cpus.empty()) {
+    bool pinned = false;
+    std::thread([&] { pinned = runtime::pin_current_thread(c.pipeline.cpus[0]); }).join();
+    if (!pinned) {
+      return runtime::make_error(Status::kInvalidArgument,
+                                 "pipeline.cpus: cannot pin the processing thread to CPU " +
+                                     std::to_string(c.pipeline.cpus[0]));
+    }
+  }
   auto pipeline = Pipeline::configure(c.pipeline);
   if (!pipeline) return pipeline.error();
   impl->pipeline.emplace(std::move(*pipeline));

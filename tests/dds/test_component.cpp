@@ -330,6 +330,28 @@ TEST_F(ComponentTest, SensorDataImageGivesTheDetectionsOfPipelineProcess) {
       10s));
 }
 
+TEST_F(ComponentTest, ConfigureNamesTheBadFieldOrProfile) {
+  component::NodeConfig cfg = config(domain_id(0));
+  cfg.pipeline.cpus = {100000};  // no such CPU
+  auto e1 = DetectorNode::configure(cfg);
+  ASSERT_FALSE(e1);
+  EXPECT_NE(e1.error().message.find("pipeline.cpus"), std::string::npos) << e1.error().message;
+  cfg = config(domain_id(0));
+  cfg.camera_reader_profile = "no_such_reader_profile";
+  auto e2 = DetectorNode::configure(cfg);
+  ASSERT_FALSE(e2);
+  EXPECT_NE(e2.error().message.find("no_such_reader_profile"), std::string::npos)
+      << e2.error().message;
+  cfg = config(domain_id(0));
+  cfg.detections_topic = "/bad//topic";
+  auto e3 = DetectorNode::configure(cfg);
+  ASSERT_FALSE(e3);
+  EXPECT_NE(e3.error().message.find("topics.detections"), std::string::npos) << e3.error().message;
+  cfg = config(domain_id(0));
+  cfg.pipeline.cpus = {0};  // one thread pinned to CPU 0: fine
+  EXPECT_TRUE(DetectorNode::configure(cfg));
+}
+
 TEST_F(ComponentTest, BadFramesAreCountedByReasonAndTheNextValidFrameIsProcessed) {
   component::NodeConfig cfg = config(domain_id(1));
   cfg.pipeline.max_frame_height = 1024;  // lets the 32-bit-wrap frame reach the size check
