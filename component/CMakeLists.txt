@@ -30,7 +30,7 @@ target_compile_options(anomnovic PRIVATE ${ANOMNOVIC_WARNINGS})
 if(ANOMNOVIC_WITH_DDS)
   find_package(yaml-cpp REQUIRED)
   add_library(anomnovic_component_dds STATIC src/node_config.cpp src/dds_node.cpp
-    src/dds_commands.cpp)
+    src/dds_commands.cpp src/ros_qos.cpp)
   target_link_libraries(anomnovic_component_dds PUBLIC anomnovic::component anomnovic::idl
     anomnovic::qos PRIVATE yaml-cpp ${OpenCV_LIBS} nlohmann_json::nlohmann_json)
   target_include_directories(anomnovic_component_dds SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})

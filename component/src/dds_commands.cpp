@@ -29,6 +29,7 @@
 
 #include "anomnovic/component/dds_node.hpp"
 #include "anomnovic/component/image_io.hpp"
+#include "anomnovic/component/ros_qos.hpp"
 #include "anomnovic/idl/ros_names.hpp"
 #include "anomnovic/qos/qos.hpp"
 #include "anomnovic_msgs/msg/AnomalyDetectionsPubSubTypes.h"
@@ -98,26 +99,11 @@ struct Peer {
     if (t == nullptr) *err = "DDS: cannot create topic " + name.name;
     return t;
   }
-  // ROS SensorDataQoS as rmw_fastrtps sets it up: BE, VOLATILE, KEEP_LAST 5.
   dds::DataWriter* camera_writer(dds::Topic* t) {
-    dds::DataWriterQos q = publisher->get_default_datawriter_qos();
-    q.reliability().kind = dds::BEST_EFFORT_RELIABILITY_QOS;
-    q.durability().kind = dds::VOLATILE_DURABILITY_QOS;
-    q.history().kind = dds::KEEP_LAST_HISTORY_QOS;
-    q.history().depth = 5;
-    q.endpoint().history_memory_policy =
-        eprosima::fastrtps::rtps::PREALLOCATED_WITH_REALLOC_MEMORY_MODE;
-    q.data_sharing().off();
-    return publisher->create_datawriter(t, q);
+    return publisher->create_datawriter(t, ros_sensor_data_writer_qos(*publisher));
   }
-  // ROS default QoS (RELIABLE, VOLATILE, KEEP_LAST depth).
   dds::DataReader* default_reader(dds::Topic* t, int depth) {
-    dds::DataReaderQos q = subscriber->get_default_datareader_qos();
-    q.reliability().kind = dds::RELIABLE_RELIABILITY_QOS;
-    q.durability().kind = dds::VOLATILE_DURABILITY_QOS;
-    q.history().kind = dds::KEEP_LAST_HISTORY_QOS;
-    q.history().depth = depth;
-    return subscriber->create_datareader(t, q);
+    return subscriber->create_datareader(t, ros_default_reader_qos(*subscriber, depth));
   }
 };
 

@@ -3,8 +3,6 @@
 // bad frames counted by reason; keep-latest under overload; no heap allocation on the
 // processing thread; YAML config errors. Domain ids >= 60, distinct per test; every wait is
 // bounded.
-#include <fastrtps/attributes/LibrarySettingsAttributes.h>
-#include <fastrtps/xmlparser/XMLProfileManager.h>
 #include <gtest/gtest.h>
 #include <unistd.h>
 
@@ -33,9 +31,11 @@
 #include "anomnovic/component/dds_node.hpp"
 #include "anomnovic/component/node_config.hpp"
 #include "anomnovic/component/pipeline.hpp"
+#include "anomnovic/component/ros_qos.hpp"
 #include "anomnovic/idl/ros_names.hpp"
 #include "anomnovic/qos/qos.hpp"
 #include "anomnovic_msgs/msg/AnomalyDetectionsPubSubTypes.h"
+#include "dds_test_support.hpp"
 #include "diagnostic_msgs/msg/DiagnosticArrayPubSubTypes.h"
 #include "random_mae.hpp"
 #include "run_command.hpp"
@@ -56,25 +56,10 @@ using component::FrameReject;
 int domain_id(int test) { return 60 + static_cast<int>(getpid() % 28) * 6 + test; }
 
 void load_once() {
-  static const std::string error = [] {
-    std::string e = qos::load_profiles(component::default_qos_profiles_file());
-    eprosima::fastrtps::LibrarySettingsAttributes lib;
-    lib.intraprocess_delivery = eprosima::fastrtps::INTRAPROCESS_OFF;
-    eprosima::fastrtps::xmlparser::XMLProfileManager::library_settings(lib);
-    return e;
-  }();
-  ASSERT_EQ(error, "");
+  ASSERT_EQ(anomnovic::testing::load_dds_profiles_once(component::default_qos_profiles_file()), "");
 }
 
-template <class Pred>
-bool wait_until(Pred pred, std::chrono::steady_clock::duration timeout) {
-  const auto end = std::chrono::steady_clock::now() + timeout;
-  while (std::chrono::steady_clock::now() < end) {
-    if (pred()) return true;
-    std::this_thread::sleep_for(5ms);
-  }
-  return pred();
-}
+using anomnovic::testing::wait_until;
 
 // The test's side: a camera writer (ROS sensor-data QoS) and ROS-default readers.
 struct Peer {
@@ -98,15 +83,7 @@ struct Peer {
     dds::Topic* at = topic("/anomnovic/anomaly_detections",
                            new anomnovic_msgs::msg::AnomalyDetectionsPubSubType());
     dds::Topic* gt = topic("/diagnostics", new diagnostic_msgs::msg::DiagnosticArrayPubSubType());
-    dds::DataWriterQos wq = publisher->get_default_datawriter_qos();
-    wq.reliability().kind = dds::BEST_EFFORT_RELIABILITY_QOS;
-    wq.durability().kind = dds::VOLATILE_DURABILITY_QOS;
-    wq.history().kind = dds::KEEP_LAST_HISTORY_QOS;
-    wq.history().depth = 5;
-    wq.endpoint().history_memory_policy =
-        eprosima::fastrtps::rtps::PREALLOCATED_WITH_REALLOC_MEMORY_MODE;
-    wq.data_sharing().off();
-    camera = publisher->create_datawriter(it, wq);
+    camera = publisher->create_datawriter(it, component::ros_sensor_data_writer_qos(*publisher));
     detections = reader(dt, 100);
     anomalies = reader(at, 100);
     diagnostics = reader(gt, 10);
@@ -123,12 +100,7 @@ struct Peer {
                                      dds::TOPIC_QOS_DEFAULT);
   }
   dds::DataReader* reader(dds::Topic* t, int depth) {
-    dds::DataReaderQos q = subscriber->get_default_datareader_qos();
-    q.reliability().kind = dds::RELIABLE_RELIABILITY_QOS;
-    q.durability().kind = dds::VOLATILE_DURABILITY_QOS;
-    q.history().kind = dds::KEEP_LAST_HISTORY_QOS;
-    q.history().depth = depth;
-    return subscriber->create_datareader(t, q);
+    return subscriber->create_datareader(t, component::ros_default_reader_qos(*subscriber, depth));
   }
   bool matched() const {
     dds::PublicationMatchedStatus ps;

@@ -1,8 +1,6 @@
 // Real Fast DDS loopback: ROS 2-named topics and types, our XML QoS profiles, two participants
 // on 127.0.0.1 (UDPv4 only, intraprocess delivery off so samples cross the transport).
 // Domain id in [50, 200) from the PID, to keep parallel runs apart. Every wait is bounded.
-#include <fastrtps/attributes/LibrarySettingsAttributes.h>
-#include <fastrtps/xmlparser/XMLProfileManager.h>
 #include <gtest/gtest.h>
 #include <unistd.h>
 
@@ -30,6 +28,7 @@
 #include "anomnovic/idl/ros_names.hpp"
 #include "anomnovic/qos/qos.hpp"
 #include "anomnovic_msgs/msg/AnomalyDetectionsPubSubTypes.h"
+#include "dds_test_support.hpp"
 #include "diagnostic_msgs/msg/DiagnosticArrayPubSubTypes.h"
 #include "local/BoundedImagePubSubTypes.h"
 #include "sensor_msgs/msg/CompressedImagePubSubTypes.h"
@@ -51,16 +50,7 @@ std::string profiles_path() { return ANOMNOVIC_QOS_PROFILES_FILE; }
 
 // Loads our profiles once and turns intraprocess delivery off (else two participants in one
 // process would bypass UDP entirely).
-void load_once() {
-  static const std::string error = [] {
-    std::string e = anomnovic::qos::load_profiles(profiles_path());
-    eprosima::fastrtps::LibrarySettingsAttributes lib;
-    lib.intraprocess_delivery = eprosima::fastrtps::INTRAPROCESS_OFF;
-    eprosima::fastrtps::xmlparser::XMLProfileManager::library_settings(lib);
-    return e;
-  }();
-  ASSERT_EQ(error, "");
-}
+void load_once() { ASSERT_EQ(anomnovic::testing::load_dds_profiles_once(profiles_path()), ""); }
 
 // Participant + publisher + subscriber, torn down in the destructor.
 struct Node {
@@ -92,15 +82,7 @@ struct Node {
   }
 };
 
-template <class Pred>
-bool wait_until(Pred pred, std::chrono::steady_clock::duration timeout) {
-  const auto end = std::chrono::steady_clock::now() + timeout;
-  while (std::chrono::steady_clock::now() < end) {
-    if (pred()) return true;
-    std::this_thread::sleep_for(10ms);
-  }
-  return pred();
-}
+using anomnovic::testing::wait_until;
 
 bool wait_matched(dds::DataWriter* w, dds::DataReader* r) {
   return wait_until(
