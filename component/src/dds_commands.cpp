@@ -660,6 +660,13 @@ int demo_command(const DemoArgs& a) {
   return 0;
 }
 
+// --domain, --loopback, --qos-profiles: where play and echo talk.
+void add_peer_options(CLI::App* cmd, int* domain, bool* loopback, std::string* qos_file) {
+  cmd->add_option("--domain", *domain, "DDS domain id");
+  cmd->add_flag("--loopback", *loopback, "UDP on 127.0.0.1 only");
+  cmd->add_option("--qos-profiles", *qos_file, "Fast DDS XML profiles file");
+}
+
 }  // namespace
 
 void add_dds_commands(CLI::App* app, int* exit_code) {
@@ -676,25 +683,21 @@ void add_dds_commands(CLI::App* app, int* exit_code) {
   play->add_flag("--loop", pa->loop, "start over at the end");
   play->add_option("--frames", pa->frames, "stop after N frames (loops as needed; 0: one pass)");
   play->add_option("--topic", pa->topic, "ROS topic");
-  play->add_option("--domain", pa->domain, "DDS domain id");
   play->add_option("--frame-id", pa->frame_id, "header.frame_id");
   play->add_flag("--frame-id-from-file", pa->frame_id_from_file,
                  "header.frame_id = the image's file name (echo --images draws on it)");
-  play->add_flag("--loopback", pa->loopback, "UDP on 127.0.0.1 only");
-  play->add_option("--qos-profiles", pa->qos_file, "Fast DDS XML profiles file");
   play->add_option("--wait-match", pa->wait_match_s, "seconds to wait for a subscriber");
+  add_peer_options(play, &pa->domain, &pa->loopback, &pa->qos_file);
   play->callback([pa, exit_code] { *exit_code = play_command(*pa); });
 
   auto* echo = app->add_subcommand("echo", "Print detections, or draw them onto the images");
   auto ea = std::make_shared<EchoArgs>();
   echo->add_option("--topic", ea->topic, "ROS topic");
-  echo->add_option("--domain", ea->domain, "DDS domain id");
   echo->add_option("--out", ea->out, "folder for annotated images (with --images)");
   echo->add_option("--images", ea->images, "folder holding the images named by frame_id");
   echo->add_option("--count", ea->count, "exit after N messages");
   echo->add_option("--timeout", ea->timeout_s, "exit after S seconds without a message");
-  echo->add_flag("--loopback", ea->loopback, "UDP on 127.0.0.1 only");
-  echo->add_option("--qos-profiles", ea->qos_file, "Fast DDS XML profiles file");
+  add_peer_options(echo, &ea->domain, &ea->loopback, &ea->qos_file);
   echo->callback([ea, exit_code] { *exit_code = echo_command(*ea); });
 
   auto* demo = app->add_subcommand("demo", "play -> run -> echo in one process on loopback");

@@ -433,7 +433,7 @@ TEST_F(ComponentTest, ProcessingThreadAllocatesNothingOver300Frames) {
   const std::uint64_t a0 = rec.allocs[kWarmup];
   const std::uint64_t a1 = rec.allocs[kWarmup + kFrames];
   EXPECT_EQ(a1 - a0, 0u) << "heap calls on the processing thread over " << kFrames
-                         << " frames (preprocess, MAE, localize, serialize, DataWriter::write)";
+                         << " frames (slot handoff, preprocess, MAE, localize, result ring)";
   // The per-thread counter does count (here, on the test's thread).
   const std::uint64_t t0 = anomnovic::testing::thread_heap_allocations();
   auto* probe = new std::vector<int>(100);
