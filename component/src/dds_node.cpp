@@ -245,6 +245,7 @@ struct DetectorNode::Impl : public dds::DataReaderListener {
   std::atomic<std::uint64_t> res_head{0}, res_tail{0};  // produced / consumed counts
   std::atomic<std::uint32_t> res_signal{0};             // bumped on every change, for wait()
   std::atomic<bool> pub_stop{false};
+  std::atomic<bool> proc_stop{false};
 
   std::atomic<std::uint64_t> frames_in{0}, processed{0}, dropped{0}, publish_errors{0};
   std::array<std::atomic<std::uint64_t>, kFrameRejectReasons> rejected{};
@@ -300,11 +301,13 @@ struct DetectorNode::Impl : public dds::DataReaderListener {
     if (!cfg.pipeline.cpus.empty()) runtime::pin_current_thread(cfg.pipeline.cpus[0]);
     for (;;) {
       std::uint32_t v = latest.load(std::memory_order_acquire);
-      while (!(v & kFresh) && !(v & kStop)) {
+      while (!(v & kFresh) && !(v & kStop) && !proc_stop.load(std::memory_order_acquire)) {
         latest.wait(v, std::memory_order_acquire);
         v = latest.load(std::memory_order_acquire);
       }
-      if (v & kStop) return;
+      // proc_stop as well as the kStop bit: a listener callback still running while the reader
+      // is deleted could clear the bit with its exchange.
+      if ((v & kStop) || proc_stop.load(std::memory_order_acquire)) return;
       const std::uint32_t prev =
           latest.exchange(static_cast<std::uint32_t>(proc_idx), std::memory_order_acq_rel);
       if (prev & kStop) return;
@@ -470,6 +473,7 @@ struct DetectorNode::Impl : public dds::DataReaderListener {
       reader = nullptr;
     }
     if (proc_thread.joinable()) {
+      proc_stop.store(true, std::memory_order_release);
       latest.fetch_or(kStop);
       latest.notify_all();
       proc_thread.join();
@@ -605,6 +609,7 @@ runtime::Result DetectorNode::activate() {
   m.diag_stop = false;
   m.last_frame_ns.store(0);
   m.pub_stop.store(false);
+  m.proc_stop.store(false);
   m.res_head.store(0);
   m.res_tail.store(0);
   m.pub_thread = std::thread([&m] { m.publish_loop(); });
