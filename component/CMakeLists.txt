@@ -9,6 +9,7 @@ add_library(anomnovic_component STATIC
   src/coco_eval.cpp
   src/eval_command.cpp
   src/localize.cpp
+  src/localize_config.cpp
   src/crops.cpp
   src/detect_command.cpp
   src/preprocess.cpp

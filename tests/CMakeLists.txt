@@ -63,7 +63,7 @@ target_link_libraries(test_cli PRIVATE anomnovic::component ${OpenCV_LIBS})
 target_include_directories(test_cli SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 target_compile_definitions(test_cli PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
 add_dependencies(test_cli anomnovic)
-anomnovic_add_test(test_localize unit unit/test_localize.cpp)
+anomnovic_add_test(test_localize unit unit/test_localize.cpp unit/test_localize_config.cpp)
 target_link_libraries(test_localize PRIVATE anomnovic::component anomnovic_alloc_counter)
 target_compile_definitions(test_localize PRIVATE
   ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures")

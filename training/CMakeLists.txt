@@ -17,7 +17,7 @@ target_link_libraries(anomnovic_workspace PUBLIC anomnovic::runtime ${OpenCV_LIB
   PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(anomnovic_workspace PRIVATE ${ANOMNOVIC_WARNINGS})
 
-set(_train_sources src/main.cpp src/workspace_command.cpp)
+set(_train_sources src/main.cpp src/workspace_command.cpp src/localize_command.cpp)
 if(ANOMNOVIC_WITH_TORCH)
   # libtorch MAE (facebookresearch names): training, the golden tests' reference, the bench's
   # libtorch baseline.
@@ -34,7 +34,7 @@ if(ANOMNOVIC_WITH_TORCH)
 endif()
 
 add_executable(anomnovic-train ${_train_sources})
-target_link_libraries(anomnovic-train PRIVATE anomnovic_workspace CLI11::CLI11
+target_link_libraries(anomnovic-train PRIVATE anomnovic_workspace anomnovic::component CLI11::CLI11
   nlohmann_json::nlohmann_json)
 target_compile_options(anomnovic-train PRIVATE ${ANOMNOVIC_WARNINGS})
 if(ANOMNOVIC_WITH_TORCH)

@@ -29,6 +29,7 @@
 
 #include "anomnovic/component/dds_node.hpp"
 #include "anomnovic/component/image_io.hpp"
+#include "anomnovic/component/localize_config.hpp"
 #include "anomnovic/component/ros_qos.hpp"
 #include "anomnovic/idl/ros_names.hpp"
 #include "anomnovic/qos/qos.hpp"
@@ -501,6 +502,12 @@ int demo_command(const DemoArgs& a) {
   cfg.domain_id = a.domain >= 0 ? a.domain : 100 + static_cast<int>(getpid() % 100);
   cfg.participant_profile = std::string(qos::kParticipantLoopback);
   cfg.pipeline.model_dir = a.model;
+  if (auto lc = model_localize_config(a.model); !lc) {
+    std::fprintf(stderr, "%s: --model %s: %s\n", tag, a.model.c_str(), lc.error().message.c_str());
+    return 1;
+  } else {
+    cfg.pipeline.localize = *lc;
+  }
   cfg.pipeline.threads = a.threads;
   cfg.pipeline.max_detections = a.max_detections;
   if (!a.cpus.empty() && !runtime::parse_cpu_list(a.cpus, &cfg.pipeline.cpus)) {

@@ -17,6 +17,7 @@
 #include <system_error>
 
 #include "anomnovic/component/coco_eval.hpp"
+#include "anomnovic/component/localize_config.hpp"
 
 namespace anomnovic::component {
 
@@ -256,7 +257,13 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
                  tag, a.mae_dir.c_str(), cfg.in_channels, cfg.out_channels);
     return 1;
   }
-  auto loc = Localizer::configure(LocalizeConfig{}, cfg.image_size, a.max_detections);
+  auto lc = a.localize_config.empty() ? model_localize_config(a.mae_dir)
+                                      : load_localize_config(a.localize_config);
+  if (!lc) {
+    std::fprintf(err, "%s: localization thresholds: %s\n", tag, lc.error().message.c_str());
+    return 1;
+  }
+  auto loc = Localizer::configure(*lc, cfg.image_size, a.max_detections);
   if (!loc) {
     std::fprintf(err, "%s: %s\n", tag, loc.error().message.c_str());
     return 1;
@@ -400,6 +407,9 @@ void add_detect_command(CLI::App* app, int* exit_code) {
   cmd->add_option("--out", args->out, "Output COCO results JSON (plus <out>.images.json)")
       ->required();
   cmd->add_option("--viz", args->viz_dir, "Write a Fig. 2 style PNG per image to DIR");
+  cmd->add_option("--localize", args->localize_config,
+                  "Localization thresholds (JSON, docs/localization.md; default: the MAE "
+                  "directory's localize.json if present, else the built-in defaults)");
   cmd->add_option("--max-detections", args->max_detections, "Boxes per image (default 100)")
       ->check(CLI::Range(1, 100000));
   cmd->add_option("--classifier", args->classifier, "Not available yet (rejected)");

@@ -8,6 +8,7 @@
 #include <set>
 #include <sstream>
 
+#include "anomnovic/component/localize_config.hpp"
 #include "anomnovic/idl/ros_names.hpp"
 
 namespace anomnovic::component {
@@ -166,6 +167,16 @@ runtime::Expected<NodeConfig> parse_node_config(const std::string& yaml_text,
     have_model = !c.pipeline.model_dir.empty();
     r.finish();
     c.pipeline.model_dir = resolve(c.pipeline.model_dir, base);
+    // The model's own tuned thresholds (<mae>/localize.json) are the base; `localize:` below
+    // overrides single fields.
+    if (have_model && err.empty()) {
+      auto lc = model_localize_config(c.pipeline.model_dir);
+      if (!lc) {
+        err = origin + ": model.mae: " + lc.error().message;
+      } else {
+        c.pipeline.localize = *lc;
+      }
+    }
   }
   if (!have_model && err.empty()) {
     err = origin + ": model.mae: missing (the MAE model directory is required)";

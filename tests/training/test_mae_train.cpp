@@ -294,7 +294,7 @@ TEST(MaeTrainSmoke, LossFallsResumesAndExportMatchesRuntime) {
   std::printf("val loss: epoch 1 %.4f -> epoch 24 %.4f\n", first, last);
   EXPECT_LT(last, 0.6 * first);
 
-  // A resumed run refuses a different model.
+  // A resumed run refuses a different model (a different --epochs is allowed).
   MaeTrainConfig other = cfg;
   other.model.enc_depth = 2;
   auto r3 = train_mae(other);

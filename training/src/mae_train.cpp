@@ -164,6 +164,8 @@ struct State {
   int epochs_done = 0;
   long steps = 0;
   double train_seconds = 0;
+  // [{"from_epoch": e, "epochs": total}, ...]: the schedule each run used, from its first epoch.
+  nlohmann::json schedule_history = nlohmann::json::array();
 };
 
 Result save_checkpoint(TorchMae& model, torch::optim::Optimizer& opt, const State& st,
@@ -190,6 +192,7 @@ Result save_checkpoint(TorchMae& model, torch::optim::Optimizer& opt, const Stat
                       {"seed", cfg.seed},
                       {"batch", cfg.batch},
                       {"epochs", cfg.schedule.epochs},
+                      {"schedule_history", st.schedule_history},
                       {"model", model_json(cfg.model)}};
   std::ofstream((tmp / "state.json").string()) << j.dump(2) << "\n";
   fs::remove_all(dir, ec);
@@ -216,15 +219,21 @@ Expected<State> load_checkpoint(TorchMae& model, torch::optim::Optimizer& opt,
                                                     j.value("model", nlohmann::json()).dump() +
                                                     " differs from the requested " + want.dump());
   }
-  for (const char* k : {"seed", "batch", "epochs"}) {
-    const nlohmann::json mine = std::string(k) == "seed"    ? nlohmann::json(cfg.seed)
-                                : std::string(k) == "batch" ? nlohmann::json(cfg.batch)
-                                                            : nlohmann::json(cfg.schedule.epochs);
+  for (const char* k : {"seed", "batch"}) {
+    const nlohmann::json mine =
+        std::string(k) == "seed" ? nlohmann::json(cfg.seed) : nlohmann::json(cfg.batch);
     if (j.value(k, nlohmann::json()) != mine) {
       return make_error(Status::kInvalidArgument, sp.string() + ": checkpoint " + k + " " +
                                                       j.value(k, nlohmann::json()).dump() +
                                                       " differs from the requested " + mine.dump());
     }
+  }
+  // --epochs may change on resume (e.g. to fit a time budget): the schedule of the remaining
+  // epochs is computed for the new total; state.json keeps the history.
+  if (j.value("epochs", 0) != cfg.schedule.epochs) {
+    std::fprintf(stderr,
+                 "note: checkpoint was trained for a %d-epoch schedule; continuing with %d\n",
+                 j.value("epochs", 0), cfg.schedule.epochs);
   }
   try {
     torch::serialize::InputArchive ma;
@@ -240,6 +249,7 @@ Expected<State> load_checkpoint(TorchMae& model, torch::optim::Optimizer& opt,
   st.epochs_done = j.value("epochs_done", 0);
   st.steps = j.value("steps", 0L);
   st.train_seconds = j.value("train_seconds", 0.0);
+  st.schedule_history = j.value("schedule_history", nlohmann::json::array());
   return st;
 }
 
@@ -319,6 +329,13 @@ Result train_mae(const MaeTrainConfig& cfg_in) {
     st = loaded.value();
     std::fprintf(stderr, "resumed from %s/checkpoint: %d epochs done, %ld steps\n",
                  cfg.out_dir.c_str(), st.epochs_done, st.steps);
+  }
+  if (st.schedule_history.empty() ||
+      st.schedule_history.back().value("epochs", 0) != cfg.schedule.epochs) {
+    st.schedule_history.push_back({{"from_epoch", st.epochs_done + 1},
+                                   {"epochs", cfg.schedule.epochs},
+                                   {"warmup_epochs", cfg.schedule.warmup_epochs},
+                                   {"base_lr", cfg.schedule.base_lr}});
   }
   if (st.epochs_done >= cfg.schedule.epochs) {
     std::fprintf(stderr, "already trained %d of %d epochs\n", st.epochs_done, cfg.schedule.epochs);

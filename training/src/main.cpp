@@ -11,7 +11,8 @@ void usage(std::FILE* out) {
   std::fputs(
       "usage: anomnovic-train <command> [options]   (anomnovic-train <command> --help)\n"
       "  workspace   render synthetic workspace images, table masks and test scenes with COCO GT\n"
-      "  mae         train the workspace MAE with object pasting (needs libtorch)\n",
+      "  mae         train the workspace MAE with object pasting (needs libtorch)\n"
+      "  localize    tune a trained MAE's localization thresholds on a validation set\n",
       out);
 }
 
@@ -28,6 +29,7 @@ int main(int argc, char** argv) {
     return 0;
   }
   if (cmd == "workspace") return anomnovic::training::workspace_main(argc - 1, argv + 1);
+  if (cmd == "localize") return anomnovic::training::localize_main(argc - 1, argv + 1);
   if (cmd == "mae") {
 #ifdef ANOMNOVIC_TRAIN_WITH_TORCH
     return anomnovic::training::mae_main(argc - 1, argv + 1);

@@ -4,9 +4,9 @@
 //
 // Per image: read_rgb -> to_normalized_chw(image_size, config input_mean / input_std) ->
 // MaeModel::run(1) -> Localizer::run(MAE output, MAE input, frame w, h) with the default
-// LocalizeConfig -> one COCO results entry per box: {"image_id", "bbox": [x, y, w, h] in the
-// original image's pixels, "score", "category_id": 1, "noun": "object"} (what `anomnovic eval`'s
-// load_coco_detections reads).
+// LocalizeConfig (or --localize FILE / <mae>/localize.json) -> one COCO results entry per box:
+// {"image_id", "bbox": [x, y, w, h] in the original image's pixels, "score", "category_id": 1,
+// "noun": "object"} (what `anomnovic eval`'s load_coco_detections reads).
 //
 // Image ids: --image FILE gets id 1; --images DIR takes every regular file of DIR whose name does
 // not start with '.', sorted by name (byte order), ids 1..n over all of them (a file that fails to
@@ -46,6 +46,9 @@ struct DetectCommandArgs {
   std::string images_dir;
   std::string out;
   std::string viz_dir;  // empty: no visualisation
+  // Localization thresholds (localize_config.hpp); empty: <mae_dir>/localize.json if it exists,
+  // else LocalizeConfig{}. A bad file is a fatal error (exit 1) naming the file and key.
+  std::string localize_config;
   int max_detections = 100;
   std::string classifier;  // not available yet: rejected
   std::string classes;     // not available yet: rejected

@@ -8,6 +8,10 @@ namespace anomnovic::training {
 // `anomnovic-train workspace ...`: the synthetic workspace renderer (docs/workspace.md).
 int workspace_main(int argc, char** argv);
 
+// `anomnovic-train localize ...`: tune a trained MAE's localization thresholds on a validation
+// set (localize_command.cpp, docs/localization.md).
+int localize_main(int argc, char** argv);
+
 // `anomnovic-train mae ...`: MAE training with object pasting (docs/training.md). Only with
 // libtorch (ANOMNOVIC_TRAIN_WITH_TORCH).
 int mae_main(int argc, char** argv);

@@ -1,0 +1,157 @@
+// localize_config.cpp: see localize_config.hpp.
+#include "anomnovic/component/localize_config.hpp"
+
+#include <charconv>
+#include <cstdlib>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <sstream>
+
+namespace anomnovic::component {
+
+using runtime::Expected;
+using runtime::make_error;
+using runtime::Status;
+
+namespace {
+
+using Json = nlohmann::ordered_json;
+
+std::string type_name(const Json& v) { return v.type_name(); }
+
+// Float -> the shortest decimal that round-trips it (0.3f -> 0.3, not 0.30000001192092896).
+double shortest(float f) {
+  char buf[64];
+  auto res = std::to_chars(buf, buf + sizeof(buf) - 1, f);
+  *res.ptr = '\0';
+  return std::strtod(buf, nullptr);
+}
+
+}  // namespace
+
+Expected<LocalizeConfig> parse_localize_config(const std::string& text, const std::string& source,
+                                               const LocalizeConfig& base) {
+  Json j;
+  try {
+    j = Json::parse(text);
+  } catch (const std::exception& e) {
+    return make_error(Status::kParseError, source + ": not valid JSON: " + e.what());
+  }
+  if (!j.is_object()) {
+    return make_error(Status::kParseError,
+                      source + ": expected a JSON object, got " + type_name(j));
+  }
+  LocalizeConfig c = base;
+  for (auto it = j.begin(); it != j.end(); ++it) {
+    const std::string& k = it.key();
+    const Json& v = it.value();
+    if (!k.empty() && k[0] == '_') continue;
+    auto bad = [&](const std::string& expected) {
+      return make_error(Status::kInvalidArgument,
+                        source + ": \"" + k + "\": expected " + expected + ", got " + v.dump());
+    };
+    auto num = [&](float& dst) -> bool {
+      if (!v.is_number()) return false;
+      dst = v.get<float>();
+      return true;
+    };
+    auto integer = [&](int& dst) -> bool {
+      if (!v.is_number_integer()) return false;
+      dst = v.get<int>();
+      return true;
+    };
+    if (k == "table_filter_radius") {
+      if (!integer(c.table_filter_radius)) return bad("an integer");
+    } else if (k == "table_filter_border") {
+      if (v == "valid_mean") {
+        c.table_filter_border = FilterBorder::kValidMean;
+      } else if (v == "zero") {
+        c.table_filter_border = FilterBorder::kZero;
+      } else {
+        return bad("\"valid_mean\" or \"zero\"");
+      }
+    } else if (k == "table_threshold") {
+      if (!num(c.table_threshold)) return bad("a number");
+    } else if (k == "anomaly_threshold") {
+      if (!num(c.anomaly_threshold)) return bad("a number");
+    } else if (k == "recon_scale") {
+      if (!num(c.recon_scale)) return bad("a number");
+    } else if (k == "recon_channel_weight") {
+      if (!v.is_array() || v.size() != 3) return bad("an array of 3 numbers");
+      for (int i = 0; i < 3; ++i) {
+        if (!v[i].is_number()) return bad("an array of 3 numbers");
+        c.recon_channel_weight[i] = v[i].get<float>();
+      }
+    } else if (k == "recon_threshold") {
+      if (!num(c.recon_threshold)) return bad("a number");
+    } else if (k == "connectivity") {
+      if (!integer(c.connectivity)) return bad("4 or 8");
+    } else if (k == "min_area") {
+      if (!integer(c.min_area)) return bad("an integer");
+    } else if (k == "max_components") {
+      if (!integer(c.max_components)) return bad("an integer");
+    } else if (k == "merge_iou") {
+      if (!num(c.merge_iou)) return bad("a number");
+    } else if (k == "multi_intersect_frac") {
+      if (!num(c.multi_intersect_frac)) return bad("a number");
+    } else if (k == "multi_intersect_count") {
+      if (!integer(c.multi_intersect_count)) return bad("an integer");
+    } else if (k == "score_floor") {
+      if (!num(c.score_floor)) return bad("a number");
+    } else if (k == "use_mask_iou") {
+      if (!v.is_boolean()) return bad("true or false");
+      c.use_mask_iou = v.get<bool>();
+    } else if (k == "min_score") {
+      if (!num(c.min_score)) return bad("a number");
+    } else {
+      return make_error(Status::kUnexpected,
+                        source + ": unknown key \"" + k + "\" (see docs/localization.md)");
+    }
+  }
+  // Range checks: the Localizer's own (its messages name the field and the value).
+  if (auto probe = Localizer::configure(c, 16, 1); !probe) {
+    return make_error(Status::kInvalidArgument, source + ": " + probe.error().message);
+  }
+  return c;
+}
+
+Expected<LocalizeConfig> load_localize_config(const std::string& path, const LocalizeConfig& base) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) return make_error(Status::kNotFound, path + ": cannot open");
+  std::stringstream ss;
+  ss << in.rdbuf();
+  return parse_localize_config(ss.str(), path, base);
+}
+
+Expected<LocalizeConfig> model_localize_config(const std::string& model_dir) {
+  const std::string path = model_dir + "/localize.json";
+  std::ifstream probe(path);
+  if (!probe) return LocalizeConfig{};
+  return load_localize_config(path);
+}
+
+std::string localize_config_to_json(const LocalizeConfig& c) {
+  Json j;
+  j["table_filter_radius"] = c.table_filter_radius;
+  j["table_filter_border"] =
+      c.table_filter_border == FilterBorder::kValidMean ? "valid_mean" : "zero";
+  j["table_threshold"] = shortest(c.table_threshold);
+  j["anomaly_threshold"] = shortest(c.anomaly_threshold);
+  j["recon_scale"] = shortest(c.recon_scale);
+  j["recon_channel_weight"] = {shortest(c.recon_channel_weight[0]),
+                               shortest(c.recon_channel_weight[1]),
+                               shortest(c.recon_channel_weight[2])};
+  j["recon_threshold"] = shortest(c.recon_threshold);
+  j["connectivity"] = c.connectivity;
+  j["min_area"] = c.min_area;
+  j["max_components"] = c.max_components;
+  j["merge_iou"] = shortest(c.merge_iou);
+  j["multi_intersect_frac"] = shortest(c.multi_intersect_frac);
+  j["multi_intersect_count"] = c.multi_intersect_count;
+  j["score_floor"] = shortest(c.score_floor);
+  j["use_mask_iou"] = c.use_mask_iou;
+  j["min_score"] = shortest(c.min_score);
+  return j.dump(2) + "\n";
+}
+
+}  // namespace anomnovic::component

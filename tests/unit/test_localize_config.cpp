@@ -1,0 +1,89 @@
+// localize_config: JSON round trip, partial files over a base, and errors that name the key.
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+
+#include "anomnovic/component/localize_config.hpp"
+
+namespace anomnovic::component {
+namespace {
+
+TEST(LocalizeConfigJson, RoundTripKeepsEveryField) {
+  LocalizeConfig c;
+  c.table_filter_radius = 3;
+  c.table_filter_border = FilterBorder::kZero;
+  c.table_threshold = 0.3f;
+  c.anomaly_threshold = 0.7f;
+  c.recon_scale = 4.87f;
+  c.recon_channel_weight[1] = 0.224f;
+  c.recon_threshold = 0.9f;
+  c.connectivity = 4;
+  c.min_area = 8;
+  c.max_components = 64;
+  c.merge_iou = 0.6f;
+  c.multi_intersect_frac = 0.7f;
+  c.multi_intersect_count = 3;
+  c.score_floor = 0.1f;
+  c.use_mask_iou = true;
+  c.min_score = 0.05f;
+  const std::string text = localize_config_to_json(c);
+  EXPECT_NE(text.find("\"table_threshold\": 0.3,"), std::string::npos) << text;  // shortest form
+  auto back = parse_localize_config(text, "x.json");
+  ASSERT_TRUE(back) << back.error().message;
+  EXPECT_EQ(localize_config_to_json(*back), text);
+  EXPECT_EQ(back->table_filter_border, FilterBorder::kZero);
+  EXPECT_TRUE(back->use_mask_iou);
+  EXPECT_FLOAT_EQ(back->recon_channel_weight[1], 0.224f);
+}
+
+TEST(LocalizeConfigJson, PartialFileOverridesOnlyItsKeys) {
+  LocalizeConfig base;
+  base.min_area = 12;
+  auto c = parse_localize_config(R"({"anomaly_threshold": 0.35, "_tuned_on": {"AP": 0.5}})",
+                                 "p.json", base);
+  ASSERT_TRUE(c) << c.error().message;
+  EXPECT_FLOAT_EQ(c->anomaly_threshold, 0.35f);
+  EXPECT_EQ(c->min_area, 12);
+  EXPECT_FLOAT_EQ(c->table_threshold, LocalizeConfig{}.table_threshold);
+}
+
+TEST(LocalizeConfigJson, ErrorsNameFileKeyAndValue) {
+  auto expect_error = [](const std::string& text, const std::string& needle) {
+    auto r = parse_localize_config(text, "cfg.json");
+    ASSERT_FALSE(r) << text;
+    EXPECT_NE(r.error().message.find("cfg.json"), std::string::npos) << r.error().message;
+    EXPECT_NE(r.error().message.find(needle), std::string::npos) << r.error().message;
+  };
+  expect_error("{", "not valid JSON");
+  expect_error("[1]", "expected a JSON object");
+  expect_error(R"({"anomaly_treshold": 0.5})", "unknown key \"anomaly_treshold\"");
+  expect_error(R"({"min_area": "big"})", "\"min_area\": expected an integer, got \"big\"");
+  expect_error(R"({"table_filter_border": "mirror"})", "\"valid_mean\" or \"zero\"");
+  expect_error(R"({"recon_channel_weight": [1, 2]})", "an array of 3 numbers");
+  expect_error(R"({"use_mask_iou": 1})", "true or false");
+  expect_error(R"({"connectivity": 6})", "connectivity");  // the Localizer's range check
+  expect_error(R"({"anomaly_threshold": 1.5})", "anomaly_threshold");
+}
+
+TEST(LocalizeConfigJson, ModelDirectoryFileIsOptionalButChecked) {
+  namespace fs = std::filesystem;
+  const fs::path dir = fs::temp_directory_path() / ("anomnovic_lc_" + std::to_string(getpid()));
+  fs::create_directories(dir);
+  auto none = model_localize_config(dir.string());
+  ASSERT_TRUE(none);
+  EXPECT_EQ(localize_config_to_json(*none), localize_config_to_json(LocalizeConfig{}));
+  std::ofstream(dir / "localize.json") << R"({"min_area": 5})";
+  auto some = model_localize_config(dir.string());
+  ASSERT_TRUE(some) << some.error().message;
+  EXPECT_EQ(some->min_area, 5);
+  std::ofstream(dir / "localize.json") << R"({"min_area": -5})";
+  auto bad = model_localize_config(dir.string());
+  ASSERT_FALSE(bad);
+  EXPECT_NE(bad.error().message.find("localize.json"), std::string::npos) << bad.error().message;
+  fs::remove_all(dir);
+}
+
+}  // namespace
+}  // namespace anomnovic::component

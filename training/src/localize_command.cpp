@@ -1,0 +1,266 @@
+// localize_command.cpp: `anomnovic-train localize`: choose the localization thresholds of a
+// trained MAE by measurement (docs/localization.md, "Tuning").
+//
+// The MAE runs once per image of a validation set (an `anomnovic-train workspace --split test`
+// directory: DIR/gt.json with file names relative to DIR); its outputs stay in memory. Then:
+//  1. s_r candidates: percentiles (99, 99.5, 99.9) of the per-pixel error sum_c |Î_c - I_c| over
+//     the pixels the MAE calls table (sigmoid > 0.5) that lie outside every GT box, i.e. the
+//     error level of the normal table.
+//  2. Coordinate descent (two passes, fields in a fixed order, each over a fixed grid) of the
+//     Localizer's open parameters, maximising class-agnostic COCO AP + AP50 (`anomnovic eval
+//     --class-agnostic`'s numbers) over the whole set. The paper's values (9x9 filter, merge
+//     IoU 0.65, "multiple" = 2) stay fixed.
+// Writes the best LocalizeConfig as JSON (--out, normally <model>/localize.json) with the
+// provenance under "_tuned_on", and every evaluated configuration with its AP to --report.
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <nlohmann/json.hpp>
+#include <string>
+#include <vector>
+
+#include "anomnovic/component/cli.hpp"
+#include "anomnovic/component/coco_eval.hpp"
+#include "anomnovic/component/image_io.hpp"
+#include "anomnovic/component/localize.hpp"
+#include "anomnovic/component/localize_config.hpp"
+#include "anomnovic/runtime/mae.hpp"
+#include "anomnovic/training/commands.hpp"
+
+namespace anomnovic::training {
+
+namespace fs = std::filesystem;
+using component::CocoDetection;
+using component::LocalizeConfig;
+
+namespace {
+
+struct Cached {
+  std::int64_t id = 0;
+  int width = 0, height = 0;
+  std::vector<float> out, in;  // [5][S][S], [3][S][S]
+};
+
+struct Score {
+  double ap = 0, ap50 = 0, objective = 0;
+  std::size_t dets = 0;
+};
+
+Score evaluate(const LocalizeConfig& lc, int size, const std::vector<Cached>& cache,
+               const component::CocoGroundTruth& gt) {
+  auto loc = component::Localizer::configure(lc, size, 100);
+  if (!loc) return {-1, -1, -2, 0};
+  std::vector<component::Box> boxes(100);
+  std::vector<CocoDetection> dets;
+  for (const Cached& c : cache) {
+    const int n = loc->run(c.out.data(), c.in.data(), c.width, c.height, boxes.data());
+    for (int i = 0; i < n; ++i) {
+      const auto& b = boxes[static_cast<std::size_t>(i)];
+      CocoDetection d;
+      d.image_id = c.id;
+      d.category_id = 1;
+      d.bbox = {b.x, b.y, b.w, b.h};
+      d.score = b.score;
+      dets.push_back(d);
+    }
+  }
+  component::CocoEvalParams p;
+  p.use_cats = false;
+  const auto r = component::evaluate_coco(gt, dets, p);
+  Score s;
+  s.ap = std::max(0.0, r.stats[0]);
+  s.ap50 = std::max(0.0, r.stats[1]);
+  s.objective = s.ap + s.ap50;
+  s.dets = dets.size();
+  return s;
+}
+
+}  // namespace
+
+int localize_main(int argc, char** argv) {
+  CLI::App app{"Tune the localization thresholds of a trained MAE on a validation set", "localize"};
+  std::string mae_dir, set_dir, out, report;
+  int passes = 2;
+  component::RuntimeOptions rt_opts;
+  app.add_option("--mae", mae_dir, "MAE model directory")->required();
+  app.add_option("--set", set_dir,
+                 "validation set: an `anomnovic-train workspace --split test` directory")
+      ->required();
+  app.add_option("--out", out, "output LocalizeConfig JSON (e.g. <model>/localize.json)")
+      ->required();
+  app.add_option("--report", report, "every evaluated configuration with its AP (JSON)");
+  app.add_option("--passes", passes, "coordinate-descent passes")->capture_default_str();
+  component::add_runtime_options(&app, &rt_opts);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+  const char* tag = "anomnovic-train localize";
+  auto rt = component::resolve_runtime(rt_opts);
+  if (!rt) {
+    std::fprintf(stderr, "%s: %s\n", tag, rt.error().message.c_str());
+    return 2;
+  }
+  runtime::MaeOptions mo;
+  mo.isa = rt->isa;
+  mo.placement = rt->placement;
+  auto model = runtime::MaeModel::load(mae_dir, *rt->pool, mo);
+  if (!model) {
+    std::fprintf(stderr, "%s: --mae %s: %s\n", tag, mae_dir.c_str(), model.error().message.c_str());
+    return 1;
+  }
+  const runtime::MaeConfig& cfg = (*model)->config();
+  const std::string gt_path = (fs::path(set_dir) / "gt.json").string();
+  auto gt = component::load_coco_gt(gt_path);
+  if (!gt) {
+    std::fprintf(stderr, "%s: %s\n", tag, gt.error().message.c_str());
+    return 1;
+  }
+  const int s = cfg.image_size;
+  const std::size_t plane = static_cast<std::size_t>(s) * s;
+
+  // 1. The MAE once per image.
+  std::vector<Cached> cache;
+  std::vector<double> normal_err;
+  const auto t0 = std::chrono::steady_clock::now();
+  for (std::size_t k = 0; k < gt->images.size(); ++k) {
+    const auto& im = gt->images[k];
+    const std::string path = (fs::path(set_dir) / im.file_name).string();
+    auto img = component::read_rgb(path);
+    if (!img) {
+      std::fprintf(stderr, "%s: %s\n", tag, img.error().message.c_str());
+      return 1;
+    }
+    component::to_normalized_chw(*img, s, cfg.input_mean, cfg.input_std, (*model)->input());
+    (*model)->run(1);
+    Cached c;
+    c.id = im.id, c.width = img->width, c.height = img->height;
+    c.out.assign((*model)->output(), (*model)->output() + 5 * plane);
+    c.in.assign((*model)->input(), (*model)->input() + 3 * plane);
+    // Normal-table error samples: table prob > 0.5, outside every GT box (in map pixels).
+    std::vector<std::uint8_t> inside(plane, 0);
+    for (const auto& a : gt->annotations) {
+      if (a.image_id != im.id) continue;
+      const int x0 = std::max(0, int(a.bbox[0] * s / c.width) - 1);
+      const int y0 = std::max(0, int(a.bbox[1] * s / c.height) - 1);
+      const int x1 = std::min(s, int((a.bbox[0] + a.bbox[2]) * s / c.width) + 2);
+      const int y1 = std::min(s, int((a.bbox[1] + a.bbox[3]) * s / c.height) + 2);
+      for (int y = y0; y < y1; ++y)
+        for (int x = x0; x < x1; ++x) inside[static_cast<std::size_t>(y) * s + x] = 1;
+    }
+    for (std::size_t p = 0; p < plane; p += 3) {                // every third pixel is plenty
+      if (inside[p] || c.out[3 * plane + p] <= 0.0f) continue;  // logit > 0 <=> sigmoid > 0.5
+      double e = 0;
+      for (int ch = 0; ch < 3; ++ch) e += std::abs(c.out[ch * plane + p] - c.in[ch * plane + p]);
+      normal_err.push_back(e);
+    }
+    cache.push_back(std::move(c));
+    std::fprintf(stderr, "\r%s: MAE %zu/%zu", tag, k + 1, gt->images.size());
+  }
+  const double mae_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  std::fprintf(stderr, "  (%.1f s)\n", mae_s);
+  if (normal_err.empty()) {
+    std::fprintf(stderr, "%s: the MAE finds no table pixel outside the GT boxes\n", tag);
+    return 1;
+  }
+  std::sort(normal_err.begin(), normal_err.end());
+  auto pct = [&](double q) {
+    return normal_err[std::min(normal_err.size() - 1,
+                               static_cast<std::size_t>(q / 100.0 * normal_err.size()))];
+  };
+  const std::vector<double> scales = {pct(99.0), pct(99.5), pct(99.9)};
+  std::fprintf(stderr, "%s: normal-table error percentiles 99 / 99.5 / 99.9: %.3f %.3f %.3f\n", tag,
+               scales[0], scales[1], scales[2]);
+
+  // 2. Coordinate descent.
+  LocalizeConfig best;
+  best.recon_scale = static_cast<float>(scales[1]);
+  nlohmann::json evals = nlohmann::json::array();
+  auto record = [&](const LocalizeConfig& lc, const Score& sc) {
+    evals.push_back({{"config", nlohmann::json::parse(component::localize_config_to_json(lc))},
+                     {"AP", sc.ap},
+                     {"AP50", sc.ap50},
+                     {"detections", sc.dets}});
+  };
+  Score best_score = evaluate(best, s, cache, *gt);
+  record(best, best_score);
+  std::fprintf(stderr, "%s: start AP %.4f AP50 %.4f\n", tag, best_score.ap, best_score.ap50);
+  struct Axis {
+    const char* name;
+    std::vector<double> values;
+    std::function<void(LocalizeConfig&, double)> set;
+  };
+  const std::vector<Axis> axes = {
+      {"table_threshold",
+       {0.3, 0.4, 0.5, 0.6, 0.7},
+       [](LocalizeConfig& c, double v) { c.table_threshold = float(v); }},
+      {"anomaly_threshold",
+       {0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8},
+       [](LocalizeConfig& c, double v) { c.anomaly_threshold = float(v); }},
+      {"recon_scale", scales, [](LocalizeConfig& c, double v) { c.recon_scale = float(v); }},
+      {"recon_threshold",
+       {0.3, 0.5, 0.7, 0.9, 0.99},
+       [](LocalizeConfig& c, double v) { c.recon_threshold = float(v); }},
+      {"connectivity", {4, 8}, [](LocalizeConfig& c, double v) { c.connectivity = int(v); }},
+      {"min_area", {2, 4, 8, 16, 32}, [](LocalizeConfig& c, double v) { c.min_area = int(v); }},
+      {"multi_intersect_frac",
+       {0.3, 0.5, 0.7, 0.9},
+       [](LocalizeConfig& c, double v) { c.multi_intersect_frac = float(v); }},
+      {"score_floor",
+       {0.1, 0.3, 0.5, 0.7, 1.0},
+       [](LocalizeConfig& c, double v) { c.score_floor = float(v); }},
+      {"use_mask_iou", {0, 1}, [](LocalizeConfig& c, double v) { c.use_mask_iou = v != 0; }},
+  };
+  for (int pass = 0; pass < passes; ++pass) {
+    bool changed = false;
+    for (const Axis& ax : axes) {
+      for (double v : ax.values) {
+        LocalizeConfig trial = best;
+        ax.set(trial, v);
+        const Score sc = evaluate(trial, s, cache, *gt);
+        record(trial, sc);
+        if (sc.objective > best_score.objective + 1e-9) {
+          best = trial, best_score = sc, changed = true;
+        }
+      }
+      std::fprintf(stderr, "%s: pass %d %-22s -> AP %.4f AP50 %.4f\n", tag, pass + 1, ax.name,
+                   best_score.ap, best_score.ap50);
+    }
+    if (!changed) break;
+  }
+
+  nlohmann::ordered_json j =
+      nlohmann::ordered_json::parse(component::localize_config_to_json(best));
+  j["_tuned_on"] = {{"set", fs::path(set_dir).filename().string()},
+                    {"images", cache.size()},
+                    {"annotations", gt->annotations.size()},
+                    {"AP", best_score.ap},
+                    {"AP50", best_score.ap50},
+                    {"tool", "anomnovic-train localize"}};
+  {
+    std::ofstream f(out);
+    f << j.dump(2) << "\n";
+    if (!f) {
+      std::fprintf(stderr, "%s: cannot write %s\n", tag, out.c_str());
+      return 1;
+    }
+  }
+  if (!report.empty()) {
+    std::ofstream f(report);
+    f << nlohmann::json({{"normal_error_percentiles",
+                          {{"99", scales[0]}, {"99.5", scales[1]}, {"99.9", scales[2]}}},
+                         {"evaluations", evals}})
+             .dump(1)
+      << "\n";
+  }
+  std::printf("best: AP %.4f AP50 %.4f (%zu evaluations) -> %s\n", best_score.ap, best_score.ap50,
+              evals.size(), out.c_str());
+  return 0;
+}
+
+}  // namespace anomnovic::training
