@@ -376,12 +376,32 @@ std::string normalize_noun(const std::string& s) {
   return out;
 }
 
-void SynonymSets::add_set(const std::vector<std::string>& lemmas) {
+std::uint32_t SynonymSets::add_set(const std::vector<std::string>& lemmas) {
   const std::uint32_t id = n_sets_++;
   for (const std::string& l : lemmas) {
     std::vector<std::uint32_t>& v = sets_of_[normalize_noun(l)];
     if (v.empty() || v.back() != id) v.push_back(id);
   }
+  return id;
+}
+
+void SynonymSets::add_hypernym(std::uint32_t hyponym, std::uint32_t hypernym) {
+  neighbours_[hyponym].push_back(hypernym);
+  neighbours_[hypernym].push_back(hyponym);
+}
+
+bool SynonymSets::are_close(const std::string& a, const std::string& b) const {
+  auto ia = sets_of_.find(normalize_noun(a));
+  auto ib = sets_of_.find(normalize_noun(b));
+  if (ia == sets_of_.end() || ib == sets_of_.end()) return false;
+  for (std::uint32_t x : ia->second) {
+    auto nx = neighbours_.find(x);
+    if (nx == neighbours_.end()) continue;
+    for (std::uint32_t y : ib->second) {
+      if (std::find(nx->second.begin(), nx->second.end(), y) != nx->second.end()) return true;
+    }
+  }
+  return false;
 }
 
 bool SynonymSets::are_synonyms(const std::string& a, const std::string& b) const {
@@ -401,6 +421,8 @@ Expected<SynonymSets> SynonymSets::load_wordnet_data(const std::string& path) {
   std::string line;
   std::size_t line_no = 0;
   std::vector<std::string> lemmas;
+  std::unordered_map<std::string, std::uint32_t> id_of_offset;
+  std::vector<std::pair<std::uint32_t, std::string>> hypernym_offsets;  // (set, hypernym offset)
   while (std::getline(in, line)) {
     ++line_no;
     if (line.empty() || line[0] == ' ') continue;  // licence header
@@ -428,7 +450,22 @@ Expected<SynonymSets> SynonymSets::load_wordnet_data(const std::string& path) {
       if (const std::size_t paren = word.find('('); paren != std::string::npos) word.resize(paren);
       lemmas.push_back(word);
     }
-    s.add_set(lemmas);
+    const std::uint32_t id = s.add_set(lemmas);
+    id_of_offset[offset] = id;
+    // p_cnt (3-digit decimal), then p_cnt x "pointer_symbol synset_offset pos source/target".
+    std::string p_cnt_text;
+    if (ls >> p_cnt_text) {
+      const long p_cnt = std::strtol(p_cnt_text.c_str(), &end, 10);
+      for (long p = 0; *end == '\0' && p < p_cnt; ++p) {
+        std::string sym, target, pos, st;
+        if (!(ls >> sym >> target >> pos >> st)) break;
+        if ((sym == "@" || sym == "@i") && pos == "n") hypernym_offsets.emplace_back(id, target);
+      }
+    }
+  }
+  for (const auto& [set, target] : hypernym_offsets) {
+    auto it = id_of_offset.find(target);
+    if (it != id_of_offset.end()) s.add_hypernym(set, it->second);
   }
   if (in.bad()) return runtime::make_error(Status::kIoError, path + ": read error");
   if (s.size() == 0) {
@@ -436,6 +473,52 @@ Expected<SynonymSets> SynonymSets::load_wordnet_data(const std::string& path) {
                                path + ": no synsets (is it a WordNet data file?)");
   }
   return s;
+}
+
+CciResult evaluate_cci(const CocoGroundTruth& gt, const std::vector<CocoDetection>& dets,
+                       const SynonymSets* wordnet) {
+  std::unordered_map<std::int64_t, std::string> cat_name;
+  for (const CocoCategory& c : gt.categories) cat_name[c.id] = normalize_noun(c.name);
+  std::unordered_map<std::int64_t, std::vector<const CocoDetection*>> by_image;
+  for (const CocoDetection& d : dets) by_image[d.image_id].push_back(&d);
+  CciResult r;
+  double points = 0.0;
+  for (const CocoAnnotation& a : gt.annotations) {
+    if (a.iscrowd) continue;
+    ++r.objects;
+    const CocoDetection* best = nullptr;
+    for (const CocoDetection* d : by_image[a.image_id]) {
+      if (coco_box_iou(d->bbox, a.bbox, false) < 0.5) continue;
+      if (best == nullptr || d->score > best->score) best = d;
+    }
+    if (best == nullptr) {
+      ++r.missed;
+      continue;
+    }
+    std::string noun = normalize_noun(best->noun);
+    if (noun.empty() && best->category_id) {
+      auto it = cat_name.find(*best->category_id);
+      if (it != cat_name.end()) noun = it->second;
+    }
+    const std::string& truth = cat_name[a.category_id];
+    if (noun.empty()) {
+      ++r.unlabeled;
+      ++r.incorrect;
+    } else if (noun == truth || (wordnet != nullptr && wordnet->are_synonyms(noun, truth))) {
+      ++r.correct;
+      points += 1.0;
+    } else if (wordnet != nullptr && wordnet->are_close(noun, truth)) {
+      ++r.close;
+      points += 0.5;
+    } else {
+      ++r.incorrect;
+    }
+  }
+  if (r.objects > 0) r.accuracy = points / static_cast<double>(r.objects);
+  if (r.objects > r.missed) {
+    r.accuracy_detected = points / static_cast<double>(r.objects - r.missed);
+  }
+  return r;
 }
 
 NounMatchStats resolve_detection_nouns(const CocoGroundTruth& gt, const SynonymSets* synonyms,

@@ -164,6 +164,8 @@ int run_eval_command(const EvalCommandArgs& a, std::FILE* out, std::FILE* err) {
                  "%zu unmatched (not evaluated)\n",
                  nm.exact, nm.synonym, nm.unmatched);
   }
+  std::optional<CciResult> cci;
+  if (a.cci) cci = evaluate_cci(*gt, *dets, syn ? &**syn : nullptr);
   CocoEvalParams params;
   params.use_cats = !a.class_agnostic;
   const CocoEvalResult r = evaluate_coco(*gt, *dets, params);
@@ -198,12 +200,32 @@ int run_eval_command(const EvalCommandArgs& a, std::FILE* out, std::FILE* err) {
     }
     j["noun_matching"] = {
         {"exact", nm.exact}, {"synonym", nm.synonym}, {"unmatched", nm.unmatched}};
+    if (cci) {
+      j["cci"] = {{"objects", cci->objects},
+                  {"correct", cci->correct},
+                  {"close", cci->close},
+                  {"incorrect", cci->incorrect},
+                  {"missed", cci->missed},
+                  {"unlabeled", cci->unlabeled},
+                  {"accuracy", cci->accuracy},
+                  {"accuracy_detected", cci->accuracy_detected},
+                  {"closeness", syn ? "wordnet" : "exact names only"}};
+    }
     if (Result w = write_text_atomic(a.json_out, j.dump(2) + "\n"); !w) {
       std::fprintf(err, "anomnovic eval: %s\n", w.error().message.c_str());
       return 1;
     }
   }
   std::fputs(format_coco_summary(r).c_str(), out);
+  if (cci) {
+    std::fprintf(out,
+                 " Correct/close/incorrect (automatic, WordNet%s; best detection with IoU >= 0.5 "
+                 "per object):\n  objects %zu: correct %zu, close %zu, incorrect %zu (unlabeled "
+                 "%zu), missed %zu; accuracy %.3f, on detected objects %.3f\n",
+                 syn ? "" : " not given: exact names only", cci->objects, cci->correct, cci->close,
+                 cci->incorrect, cci->unlabeled, cci->missed, cci->accuracy,
+                 cci->accuracy_detected);
+  }
   return 0;
 }
 
@@ -213,6 +235,10 @@ void add_eval_command(CLI::App* app, int* exit_code) {
   cmd->add_option("--gt", args->gt, "Ground truth, COCO JSON")->required();
   cmd->add_option("--dets", args->dets, "Detections, COCO results JSON array")->required();
   cmd->add_flag("--class-agnostic", args->class_agnostic, "Pool all categories (useCats=0)");
+  cmd->add_flag("--cci", args->cci,
+                "Also NOVIC-style correct/close/incorrect noun accuracy of the best detection "
+                "(IoU >= 0.5) per GT object; closeness from --wordnet (same synset: correct, "
+                "direct hypernym/hyponym: close), an automatic stand-in for manual annotation");
   cmd->add_option("--wordnet", args->wordnet,
                   "WordNet data.noun for synonym noun matching (e.g. "
                   "/usr/share/wordnet/data.noun from wordnet-base)");

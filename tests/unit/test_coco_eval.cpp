@@ -553,6 +553,71 @@ TEST(CocoNouns, RealWordnetIfInstalled) {
   EXPECT_TRUE(s->are_synonyms("sofa", "couch"));
   EXPECT_TRUE(s->are_synonyms("mug", "mug"));
   EXPECT_FALSE(s->are_synonyms("cup", "banana"));
+  // Direct hypernym / hyponym links (pointer "@" of data.noun), in both directions.
+  EXPECT_TRUE(s->are_close("dog", "canine"));
+  EXPECT_TRUE(s->are_close("canine", "dog"));
+  EXPECT_TRUE(s->are_close("car", "motor vehicle"));
+  EXPECT_TRUE(s->are_close("cup", "container"));
+  EXPECT_FALSE(s->are_close("dog", "carnivore"));  // two levels up: not direct
+  EXPECT_FALSE(s->are_close("cup", "banana"));
+}
+
+CocoGroundTruth cci_gt() {
+  CocoGroundTruth gt;
+  gt.images = {{1, "a.png"}, {2, "b.png"}};
+  gt.categories = {{1, "cup"}, {2, "car"}, {3, "dog"}, {4, "apple"}, {5, "pen"}};
+  gt.annotations = {{1, 1, 1, {0, 0, 10, 10}, 100, false},
+                    {2, 1, 2, {20, 0, 10, 10}, 100, false},
+                    {3, 1, 3, {40, 0, 10, 10}, 100, false},
+                    {4, 2, 4, {0, 0, 10, 10}, 100, false},
+                    {5, 2, 5, {40, 40, 10, 10}, 100, false},
+                    {6, 2, 1, {70, 70, 10, 10}, 100, true}};  // crowd: not an object
+  return gt;
+}
+
+TEST(CocoCci, CorrectCloseIncorrectMissedFromHandBuiltWordnet) {
+  SynonymSets wn;
+  wn.add_set({"cup"});
+  wn.add_set({"car", "automobile"});
+  const std::uint32_t dog = wn.add_set({"dog"});
+  const std::uint32_t canine = wn.add_set({"canine"});
+  wn.add_hypernym(dog, canine);
+  wn.add_set({"apple"});
+  const CocoGroundTruth gt = cci_gt();
+  auto det = [](std::int64_t img, std::array<double, 4> box, double score, const char* noun) {
+    CocoDetection d;
+    d.image_id = img, d.bbox = box, d.score = score, d.noun = noun;
+    return d;
+  };
+  const std::vector<CocoDetection> dets = {
+      det(1, {0, 0, 10, 9}, 0.9, "Cup"),           // correct (normalised)
+      det(1, {0, 0, 10, 10}, 0.5, "banana"),       // lower score on the same object: ignored
+      det(1, {21, 0, 10, 10}, 0.8, "automobile"),  // correct: synonym
+      det(1, {40, 1, 10, 10}, 0.7, "canine"),      // close: direct hypernym
+      det(2, {3, 0, 10, 10}, 0.95, "apple"),       // IoU 0.54: counts...
+      det(2, {6, 0, 10, 10}, 0.99, "pear"),        // ...this one has IoU 0.25 < 0.5: ignored
+  };                                               // object 5 (pen): missed
+  const CciResult r = evaluate_cci(gt, dets, &wn);
+  EXPECT_EQ(r.objects, 5u);
+  EXPECT_EQ(r.correct, 3u);  // cup, car, apple
+  EXPECT_EQ(r.close, 1u);
+  EXPECT_EQ(r.incorrect, 0u);
+  EXPECT_EQ(r.missed, 1u);
+  EXPECT_DOUBLE_EQ(r.accuracy, 3.5 / 5);
+  EXPECT_DOUBLE_EQ(r.accuracy_detected, 3.5 / 4);
+  // Without WordNet only exact names count.
+  const CciResult plain = evaluate_cci(gt, dets, nullptr);
+  EXPECT_EQ(plain.correct, 2u);
+  EXPECT_EQ(plain.incorrect, 2u);
+  // A detection without a noun uses its category's name; with neither it is unlabeled.
+  std::vector<CocoDetection> cat_only = {det(1, {0, 0, 10, 10}, 0.9, ""),
+                                         det(1, {20, 0, 10, 10}, 0.9, "")};
+  cat_only[0].category_id = 1;
+  const CciResult c = evaluate_cci(gt, cat_only, &wn);
+  EXPECT_EQ(c.correct, 1u);
+  EXPECT_EQ(c.unlabeled, 1u);
+  EXPECT_EQ(c.incorrect, 1u);
+  EXPECT_EQ(c.missed, 3u);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -631,6 +696,26 @@ TEST(CocoCli, NounDetectionsEvaluateLikeCategoryIds) {
   EXPECT_NE(r.err.find("3 exact, 2 synonym, 0 unmatched"), std::string::npos) << r.err;
   const auto j = nlohmann::json::parse(read_all(a.json_out));
   EXPECT_NEAR(j["stats"]["AP"].get<double>(), c.want[0], kRefTol);
+}
+
+TEST(CocoCli, CciLineAndJson) {
+  TempDir dir;
+  EvalCommandArgs a;
+  a.gt = dir.file("gt.json", coco_gt_to_json(cci_gt()));
+  CocoDetection d;
+  d.image_id = 1, d.bbox = {0, 0, 10, 10}, d.score = 0.9, d.noun = "cup";
+  a.dets = dir.file("dets.json", coco_detections_to_json({d}));
+  a.json_out = dir.path("out.json");
+  a.cci = true;
+  const CliRun r = run_cli(a);
+  ASSERT_EQ(r.code, 0) << r.err;
+  EXPECT_NE(r.out.find("objects 5: correct 1, close 0, incorrect 0 (unlabeled 0), missed 4; "
+                       "accuracy 0.200, on detected objects 1.000"),
+            std::string::npos)
+      << r.out;
+  const auto j = nlohmann::json::parse(read_all(a.json_out));
+  EXPECT_EQ(j["cci"]["correct"], 1);
+  EXPECT_EQ(j["cci"]["missed"], 4);
 }
 
 TEST(CocoCli, BadInputFailsAndWritesNothing) {

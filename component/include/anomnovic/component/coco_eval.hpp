@@ -104,14 +104,21 @@ std::string normalize_noun(const std::string& s);
 // lines starting with a space are the licence header) or built by hand.
 class SynonymSets {
  public:
+  // Also reads the hypernym pointers ("@" and instance "@i") between noun synsets.
   static runtime::Expected<SynonymSets> load_wordnet_data(const std::string& path);
-  void add_set(const std::vector<std::string>& lemmas);
+  // Returns the new set's id (0, 1, ... in order).
+  std::uint32_t add_set(const std::vector<std::string>& lemmas);
+  // Set `hypernym` is a direct hypernym of set `hyponym` (ids from add_set).
+  void add_hypernym(std::uint32_t hyponym, std::uint32_t hypernym);
   // True iff a and b (normalised here) are lemmas of one common set.
   bool are_synonyms(const std::string& a, const std::string& b) const;
+  // True iff some set of a is a direct hypernym or a direct hyponym of some set of b.
+  bool are_close(const std::string& a, const std::string& b) const;
   std::size_t size() const noexcept { return n_sets_; }
 
  private:
-  std::unordered_map<std::string, std::vector<std::uint32_t>> sets_of_;  // lemma -> set ids
+  std::unordered_map<std::string, std::vector<std::uint32_t>> sets_of_;       // lemma -> set ids
+  std::unordered_map<std::uint32_t, std::vector<std::uint32_t>> neighbours_;  // hyper + hypo
   std::uint32_t n_sets_ = 0;
 };
 
@@ -180,6 +187,21 @@ CocoEvalResult evaluate_coco(const CocoGroundTruth& gt, const std::vector<CocoDe
 
 // The 12 lines COCOeval.summarize() prints, each ending in '\n'.
 std::string format_coco_summary(const CocoEvalResult& r);
+
+// NOVIC-style correct / close / incorrect scoring of detections' nouns (models.md §1.10), as an
+// automatic stand-in for NOVIC's manual annotation. Per non-crowd GT object: the highest-scoring
+// detection of its image with box IoU >= 0.5 (categories ignored; ties: first in file order)
+// names it with its noun (or, without a noun, its category's name). Correct: the normalised
+// noun equals the GT category name or is its synonym (a shared WordNet synset); close: a synset
+// of one is a direct hypernym or hyponym of a synset of the other; otherwise incorrect. No such
+// detection: missed. Points 1 / 0.5 / 0 (NOVIC's primary weights); accuracy = points / objects,
+// accuracy_detected = points / (objects - missed).
+struct CciResult {
+  std::size_t objects = 0, correct = 0, close = 0, incorrect = 0, missed = 0, unlabeled = 0;
+  double accuracy = 0.0, accuracy_detected = 0.0;
+};
+CciResult evaluate_cci(const CocoGroundTruth& gt, const std::vector<CocoDetection>& dets,
+                       const SynonymSets* wordnet);
 
 // numpy's pairwise summation (np.add.reduce of a contiguous float64 array).
 double numpy_pairwise_sum(const double* a, std::size_t n);

@@ -23,6 +23,7 @@ struct EvalCommandArgs {
   std::string dets;
   bool class_agnostic = false;
   std::string wordnet;  // empty: exact-name noun matching only
+  bool cci = false;     // also correct/close/incorrect noun accuracy (evaluate_cci)
   std::string json_out;
   std::string plots_dir;
 };
