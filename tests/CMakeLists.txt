@@ -145,6 +145,12 @@ if(ANOMNOVIC_WITH_DDS)
   target_link_libraries(test_dds_component PRIVATE anomnovic_component_dds anomnovic_alloc_counter)
   target_compile_definitions(test_dds_component PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
   add_dependencies(test_dds_component anomnovic)
+  # Recovery without restarting the component: camera writer/process restart, late and
+  # rejoining subscribers.
+  anomnovic_add_test(test_dds_recovery dds dds/test_recovery.cpp)
+  target_link_libraries(test_dds_recovery PRIVATE anomnovic_component_dds)
+  target_compile_definitions(test_dds_recovery PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+  add_dependencies(test_dds_recovery anomnovic)
 endif()
 
 if(ANOMNOVIC_WITH_TORCH)
