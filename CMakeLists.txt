@@ -59,6 +59,7 @@ add_subdirectory(idl)
 if(ANOMNOVIC_WITH_DDS)
   add_subdirectory(qos)
 endif()
+include(cmake/install.cmake)  # cmake --install: the embeddable pipeline as package anomnovic
 add_subdirectory(training)  # anomnovic-train, and the libtorch MAE the tests and bench use
 if(ANOMNOVIC_BUILD_TESTS)
   enable_testing()

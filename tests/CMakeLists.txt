@@ -77,6 +77,16 @@ anomnovic_add_test(test_pipeline unit unit/test_pipeline.cpp)
 target_link_libraries(test_pipeline PRIVATE anomnovic::component anomnovic_alloc_counter
   ${OpenCV_LIBS})
 target_include_directories(test_pipeline SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+# cmake --install + find_package(anomnovic): examples/embed built against a temporary prefix.
+anomnovic_add_test(test_install unit unit/test_install.cpp)
+target_link_libraries(test_install PRIVATE nlohmann_json::nlohmann_json)
+target_compile_definitions(test_install PRIVATE ANOMNOVIC_CMAKE_COMMAND="${CMAKE_COMMAND}"
+  ANOMNOVIC_BUILD_DIR="${PROJECT_BINARY_DIR}" ANOMNOVIC_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+  ANOMNOVIC_EXAMPLE_DIR="${PROJECT_SOURCE_DIR}/examples/embed"
+  ANOMNOVIC_CMAKE_GENERATOR="${CMAKE_GENERATOR}" ANOMNOVIC_CXX_COMPILER="${CMAKE_CXX_COMPILER}"
+  ANOMNOVIC_VERSION="${PROJECT_VERSION}" ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>"
+  ANOMNOVIC_EXAMPLE_FLAGS="$<$<BOOL:${ANOMNOVIC_SANITIZE}>:-fsanitize=address,undefined>")
+add_dependencies(test_install anomnovic)  # builds the installed libraries too
 anomnovic_add_test(test_infer_decoder golden unit/test_infer_decoder.cpp)
 target_link_libraries(test_infer_decoder PRIVATE nlohmann_json::nlohmann_json)
 target_compile_definitions(test_infer_decoder PRIVATE
