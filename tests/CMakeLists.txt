@@ -161,6 +161,12 @@ if(ANOMNOVIC_WITH_DDS)
   target_link_libraries(test_dds_recovery PRIVATE anomnovic_component_dds)
   target_compile_definitions(test_dds_recovery PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
   add_dependencies(test_dds_recovery anomnovic)
+  # CycloneDDS interop (only where Cyclone DDS and idlc are installed: idl/cyclone/).
+  if(TARGET anomnovic_idl_cyclone)
+    enable_language(C)
+    anomnovic_add_test(test_dds_cyclone dds dds/test_cyclone.cpp)
+    target_link_libraries(test_dds_cyclone PRIVATE anomnovic_component_dds anomnovic_idl_cyclone)
+  endif()
 endif()
 
 if(ANOMNOVIC_WITH_TORCH)

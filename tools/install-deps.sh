@@ -14,6 +14,7 @@ packages=(
   clang-format
   libfastrtps-dev fastddsgen   # DDS: Fast DDS 2.9 and the IDL code generator (ANOMNOVIC_WITH_DDS)
   libyaml-cpp-dev   # the DDS component's YAML config (anomnovic run --config)
+  cyclonedds-dev cyclonedds-tools   # CycloneDDS interop test peer: libddsc and idlc (test_dds_cyclone)
   python3-pil unzip   # tools/fetch_data.sh: WebP/JPEG/PNG conversion (/usr/bin/python3), .sh3f zips
 )
 # tools/fetch_data.sh runs `npm pack`; keep an npm that is already there (e.g. from a nodejs build).
