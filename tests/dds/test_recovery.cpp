@@ -298,7 +298,11 @@ class RecoveryTest : public ::testing::Test {
       ASSERT_LT(sec, Processed::kMaxSec);
       EXPECT_EQ(m.header().stamp().nanosec(), 5u);
       EXPECT_EQ(m.header().frame_id(), frame_id) << "sec " << sec;
-      const int c = processed_.count[static_cast<std::size_t>(sec)].load();
+      // The observer runs just after the result is handed to the publisher thread: give it a
+      // moment for an array that arrived right away.
+      auto& slot = processed_.count[static_cast<std::size_t>(sec)];
+      wait_until([&] { return slot.load() != 0; }, 1s);
+      const int c = slot.load();
       EXPECT_EQ(static_cast<int>(m.detections().size()) + 1, c)
           << "sec " << sec << ": not the processed frame's boxes (0 = never processed)";
     }
@@ -359,7 +363,9 @@ TEST_F(RecoveryTest, CameraWriterDeletedAndRecreatedMidStreamKeepsBeingProcessed
     ASSERT_GE(resume_s, 0.0) << "no detections of the new writer's frames within 15 s";
     std::printf("generation %d: first detection of the new writer after %.3f s\n", gen, resume_s);
     EXPECT_LT(resume_s, 5.0);  // discovery on loopback takes 40-260 ms (dds.md 6.2)
-    EXPECT_GT(node_->counters().frames_processed, processed_before);
+    // The counter is bumped just after the result is handed to the publisher thread.
+    EXPECT_TRUE(
+        wait_until([&] { return node_->counters().frames_processed > processed_before; }, 2s));
     EXPECT_TRUE(node_->active());
   }
   stream.set_writer(nullptr, "");
@@ -427,7 +433,8 @@ TEST_F(RecoveryTest, KilledCameraProcessIsReplacedWithoutRestartingTheNode) {
   std::printf("first detection: %.3f s after starting play, %.3f s after its replacement\n", t1,
               t2);
   EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << "play did not stop on SIGTERM";
-  EXPECT_GT(node_->counters().frames_processed, processed_at_kill);
+  EXPECT_TRUE(
+      wait_until([&] { return node_->counters().frames_processed > processed_at_kill; }, 2s));
   EXPECT_TRUE(node_->active());
   EXPECT_EQ(node_->counters().publish_errors, 0u);
 }
