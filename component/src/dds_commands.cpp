@@ -446,7 +446,7 @@ int echo_command(const EchoArgs& a) {
 struct DemoArgs {
   std::string model = "models/workspace-mae-s";
   std::string images;
-  std::string out = "demo-out";
+  std::string out = "build/demo";
   int frames = 100;
   double rate = 10.0;
   int threads = 1;
