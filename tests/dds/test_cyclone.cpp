@@ -4,6 +4,8 @@
 // our IDL (idl/cyclone/). Settings that interoperate on loopback (dds.md §4, §5, P4): our
 // loopback participant profile (UDPv4 on 127.0.0.1, initial peer 127.0.0.1), Cyclone on `lo`
 // without multicast and with peer 127.0.0.1; no type information sent by either side (P8).
+// The Cyclone peer runs in the test process with its own participant and sockets: the samples
+// cross UDP loopback between the two stacks (our profile has no shared memory).
 // Domain 232 (test_dds_loopback and test_dds_component draw theirs from [50, 228),
 // test_dds_recovery uses 228-231); topic names carry the process id.
 #include <dds/dds.h>

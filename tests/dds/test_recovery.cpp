@@ -2,9 +2,10 @@
 // loopback (intraprocess delivery off): a camera writer deleted and recreated mid-stream (in the
 // same participant, and with a new participant), a camera publisher process killed with SIGKILL
 // and replaced, a detections subscriber that joins late, and one that leaves and rejoins
-// (reliability.md rows 8 and 10). Domains 228-231 (the other DDS tests draw theirs from
-// [50, 228)); every topic name carries the process id, so two runs of this test at once on one
-// host do not exchange samples. Every wait is bounded.
+// (reliability.md rows 8 and 10). Domains 228-231 (test_dds_loopback and test_dds_component
+// draw theirs from [50, 228), test_dds_cyclone uses 232); every topic name carries the process
+// id, so two runs of this test at once on one host do not exchange samples. Every wait is
+// bounded.
 #include <gtest/gtest.h>
 #include <signal.h>
 #include <spawn.h>
