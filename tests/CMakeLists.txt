@@ -44,7 +44,8 @@ anomnovic_add_test(test_coco_eval unit
 target_link_libraries(test_coco_eval PRIVATE anomnovic::component nlohmann_json::nlohmann_json)
 target_compile_definitions(test_coco_eval PRIVATE ANOMNOVIC_EXE="$<TARGET_FILE:anomnovic>")
 add_dependencies(test_coco_eval anomnovic)
-anomnovic_add_test(test_novic_decoder golden golden/test_novic_decoder.cpp)
+anomnovic_add_test(test_novic_decoder golden golden/test_novic_decoder.cpp
+  golden/novic_golden.cpp)
 target_link_libraries(test_novic_decoder PRIVATE anomnovic_alloc_counter nlohmann_json::nlohmann_json)
 target_compile_definitions(test_novic_decoder PRIVATE
   ANOMNOVIC_NOVIC_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/novic-decoder")
@@ -98,25 +99,35 @@ target_link_libraries(test_object_pool PRIVATE anomnovic_workspace nlohmann_json
 target_compile_definitions(test_object_pool PRIVATE
   ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data")  # written by tools/fetch_data.sh
 
+# tools/convert_{mae,novic}_checkpoint.py need a python3 that imports torch (Debian
+# python3-torch); the one on PATH may be another interpreter (e.g. pyenv), so the system one is
+# tried too.
+set(ANOMNOVIC_TORCH_PYTHON "")
+find_program(ANOMNOVIC_PATH_PYTHON3 python3)
+foreach(py ${ANOMNOVIC_PATH_PYTHON3} /usr/bin/python3)
+  if(NOT ANOMNOVIC_TORCH_PYTHON AND EXISTS "${py}")
+    execute_process(COMMAND "${py}" -c "import torch, numpy" RESULT_VARIABLE py_rc
+      OUTPUT_QUIET ERROR_QUIET)
+    if(py_rc EQUAL 0)
+      set(ANOMNOVIC_TORCH_PYTHON "${py}")
+    endif()
+  endif()
+endforeach()
+# tools/convert_novic_checkpoint.py on the fixture's NOVIC checkpoint (skips without such python).
+anomnovic_add_test(test_novic_convert golden golden/test_novic_convert.cpp golden/novic_golden.cpp)
+target_link_libraries(test_novic_convert PRIVATE nlohmann_json::nlohmann_json)
+target_compile_definitions(test_novic_convert PRIVATE
+  ANOMNOVIC_TORCH_PYTHON="${ANOMNOVIC_TORCH_PYTHON}"
+  ANOMNOVIC_CONVERTER_PATH="${PROJECT_SOURCE_DIR}/tools/convert_novic_checkpoint.py"
+  ANOMNOVIC_NOVIC_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/novic-decoder"
+  ANOMNOVIC_CLIP_BPE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/clip-bpe")
+
 if(ANOMNOVIC_WITH_TORCH)
   anomnovic_add_test(test_torch_mae golden support/torch_mae_smoke.cpp)
   target_link_libraries(test_torch_mae PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES}
     nlohmann_json::nlohmann_json)
   anomnovic_add_test(test_mae_golden golden golden/test_mae_golden.cpp)
   target_link_libraries(test_mae_golden PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})
-  # tools/convert_mae_checkpoint.py needs a python3 that imports torch (Debian python3-torch);
-  # the one on PATH may be another interpreter (e.g. pyenv), so the system one is tried too.
-  set(ANOMNOVIC_TORCH_PYTHON "")
-  find_program(ANOMNOVIC_PATH_PYTHON3 python3)
-  foreach(py ${ANOMNOVIC_PATH_PYTHON3} /usr/bin/python3)
-    if(NOT ANOMNOVIC_TORCH_PYTHON AND EXISTS "${py}")
-      execute_process(COMMAND "${py}" -c "import torch, numpy" RESULT_VARIABLE py_rc
-        OUTPUT_QUIET ERROR_QUIET)
-      if(py_rc EQUAL 0)
-        set(ANOMNOVIC_TORCH_PYTHON "${py}")
-      endif()
-    endif()
-  endforeach()
   anomnovic_add_test(test_mae_convert golden golden/test_mae_convert.cpp)
   target_link_libraries(test_mae_convert PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})
   target_compile_definitions(test_mae_convert PRIVATE
