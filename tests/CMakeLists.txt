@@ -193,3 +193,16 @@ target_link_libraries(test_workspace PRIVATE anomnovic_workspace opencv_calib3d
 target_compile_definitions(test_workspace PRIVATE
   ANOMNOVIC_TRAIN_PATH="$<TARGET_FILE:anomnovic-train>")
 add_dependencies(test_workspace anomnovic-train)
+
+# The shipped workspace model end to end (issue 4): fresh test scenes -> detect -> eval.
+# Floors: models/workspace-mae-s/MODEL_CARD.md's measured test AP50 0.223 / AP 0.094 (200 scenes)
+# minus a margin for 20 scenes; a broken or random model scores ~0.
+anomnovic_add_test(test_shipped_model model training/test_shipped_model.cpp)
+target_link_libraries(test_shipped_model PRIVATE nlohmann_json::nlohmann_json)
+target_compile_definitions(test_shipped_model PRIVATE
+  ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>"
+  ANOMNOVIC_TRAIN_PATH="$<TARGET_FILE:anomnovic-train>"
+  ANOMNOVIC_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/workspace-mae-s"
+  ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
+  ANOMNOVIC_MIN_AP50=0.12 ANOMNOVIC_MIN_AP=0.04)
+add_dependencies(test_shipped_model anomnovic anomnovic-train)

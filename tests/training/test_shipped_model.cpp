@@ -1,0 +1,69 @@
+// The shipped workspace model end to end, through the user-facing tools only:
+// anomnovic-train workspace (fresh held-out test scenes, a seed never used for tuning) ->
+// anomnovic detect (models/workspace-mae-s with its localize.json) -> anomnovic eval
+// --class-agnostic, asserting AP50 and AP above floors set from the measured values in
+// models/workspace-mae-s/MODEL_CARD.md (with a margin for the small scene count).
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <fstream>
+#include <nlohmann/json.hpp>
+
+#include "run_command.hpp"
+
+namespace {
+
+namespace fs = std::filesystem;
+using anomnovic::testing::run_command;
+
+// Floors: the card's 200-scene test figures minus a margin for 20 scenes (4 arrangements).
+constexpr double kMinAp50 = ANOMNOVIC_MIN_AP50;
+constexpr double kMinAp = ANOMNOVIC_MIN_AP;
+
+TEST(ShippedModel, DetectAndEvalOnFreshTestScenes) {
+  const std::string model = ANOMNOVIC_MODEL_DIR;
+  const std::string data = ANOMNOVIC_DATA_DIR;
+  ASSERT_TRUE(fs::exists(fs::path(model) / "model.safetensors")) << model;
+  ASSERT_TRUE(fs::exists(fs::path(model) / "localize.json")) << model;
+  ASSERT_TRUE(fs::exists(fs::path(data) / "objects" / "objects.json"))
+      << data << " is missing: run tools/fetch_data.sh";
+  const fs::path tmp =
+      fs::temp_directory_path() / ("anomnovic_shipped_" + std::to_string(getpid()));
+  fs::remove_all(tmp);
+  fs::create_directories(tmp);
+  const std::string set = (tmp / "set").string();
+  auto r = run_command(std::string(ANOMNOVIC_TRAIN_PATH) +
+                       " workspace --split test --count 20 --seed 777 --data " + data + " --out " +
+                       set + " --threads 2");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const std::string dets = (tmp / "dets.json").string();
+  r = run_command(std::string(ANOMNOVIC_CLI_PATH) + " detect --mae " + model + " --images " + set +
+                  "/images --out " + dets + " --threads 2");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  // detect numbers images 1..n by sorted file name; the renderer's GT does the same: check it.
+  nlohmann::json gt, listed;
+  std::ifstream(set + "/gt.json") >> gt;
+  std::ifstream((tmp / "dets.images.json").string()) >> listed;
+  ASSERT_EQ(gt["images"].size(), listed["images"].size());
+  for (std::size_t i = 0; i < gt["images"].size(); ++i) {
+    EXPECT_EQ(gt["images"][i]["id"], listed["images"][i]["id"]);
+    EXPECT_EQ(fs::path(gt["images"][i]["file_name"].get<std::string>()).filename().string(),
+              listed["images"][i]["file_name"].get<std::string>());
+  }
+  const std::string eval = (tmp / "eval.json").string();
+  r = run_command(std::string(ANOMNOVIC_CLI_PATH) + " eval --gt " + set + "/gt.json --dets " +
+                  dets + " --class-agnostic --json " + eval);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::printf("%s", r.output.c_str());
+  nlohmann::json e;
+  std::ifstream(eval) >> e;
+  const double ap = e["stats"]["AP"], ap50 = e["stats"]["AP50"];
+  std::printf("shipped model on 20 fresh scenes: AP %.4f AP50 %.4f (floors %.2f / %.2f)\n", ap,
+              ap50, kMinAp, kMinAp50);
+  EXPECT_GE(ap50, kMinAp50);
+  EXPECT_GE(ap, kMinAp);
+  fs::remove_all(tmp);
+}
+
+}  // namespace

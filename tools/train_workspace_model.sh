@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Reproduces models/workspace-mae-s (see its MODEL_CARD.md): renders the plain workspace train,
+# validation and test sets, trains the MAE, tunes the localization thresholds on the validation
+# set and measures class-agnostic COCO AP on the test set. Every step resumes: rerun after an
+# interruption and finished work is skipped (renders) or continued (training, --resume).
+#
+#   tools/train_workspace_model.sh [WORK_DIR]      (default build/workspace-mae-s-run)
+#
+# Needs tools/fetch_data.sh to have run and `cmake --build --preset release`. Takes a few hours
+# on 2 cores; EPOCHS, PRESET and VARIANT can be overridden from the environment.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+work=${1:-build/workspace-mae-s-run}
+epochs=${EPOCHS:-40}
+preset=${PRESET:-s}
+variant=${VARIANT:-plain}
+bin=build/release/bin
+mkdir -p "$work"
+
+echo "== render: train (1536 clean frames at 640x480), val (100 scenes), test (200 scenes)"
+$bin/anomnovic-train workspace --split train --count 1536 --seed 1 --resolution 640x480 \
+  --variant "$variant" --out "$work/train" --threads 2
+$bin/anomnovic-train workspace --split test --count 100 --seed 2 --variant "$variant" \
+  --out "$work/val" --threads 2
+$bin/anomnovic-train workspace --split test --count 200 --seed 3 --variant "$variant" \
+  --out "$work/test" --threads 2
+
+echo "== train (libtorch; OpenBLAS settings as in docs/training.md)"
+resume=()
+[ -f "$work/mae/checkpoint/state.json" ] && resume=(--resume)
+env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=2 \
+  $bin/anomnovic-train mae --train "$work/train" --out "$work/mae" --preset "$preset" \
+  --epochs "$epochs" --warmup-epochs 3 --batch 32 --blr 4e-3 --seed 1 --threads 2 "${resume[@]}"
+
+echo "== tune the localization thresholds on the validation set"
+$bin/anomnovic-train localize --mae "$work/mae/model" --set "$work/val" \
+  --out "$work/mae/model/localize.json" --report "$work/localize_report.json" --threads 2
+
+echo "== evaluate on the test set"
+$bin/anomnovic detect --mae "$work/mae/model" --images "$work/test/images" \
+  --out "$work/test_dets.json" --threads 2
+$bin/anomnovic eval --gt "$work/test/gt.json" --dets "$work/test_dets.json" --class-agnostic \
+  --json "$work/test_eval.json" --plots "$work/test_plots"
+echo "model: $work/mae/model (copy config.json, model.safetensors, localize.json to models/)"
