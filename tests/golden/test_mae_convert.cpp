@@ -17,8 +17,8 @@
 #include <string>
 
 #include "anomnovic/runtime/mae.hpp"
-#include "run_command.hpp"
 #include "anomnovic/training/torch_mae.hpp"
+#include "run_command.hpp"
 
 namespace anomnovic {
 namespace {
