@@ -172,6 +172,11 @@ if(ANOMNOVIC_WITH_DDS)
   target_link_libraries(test_dds_recovery PRIVATE anomnovic_component_dds)
   target_compile_definitions(test_dds_recovery PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
   add_dependencies(test_dds_recovery anomnovic)
+  # DDS Security through the component's YAML (security: section), same-CA vs unsecured peers.
+  anomnovic_add_test(test_dds_security dds dds/test_security.cpp)
+  target_link_libraries(test_dds_security PRIVATE anomnovic_component_dds)
+  target_compile_definitions(test_dds_security PRIVATE
+    ANOMNOVIC_SECURITY_SCRIPT="${PROJECT_SOURCE_DIR}/tools/make_dds_security.sh")
   # CycloneDDS interop (only where Cyclone DDS and idlc are installed: idl/cyclone/).
   if(TARGET anomnovic_idl_cyclone)
     enable_language(C)

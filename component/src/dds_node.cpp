@@ -21,6 +21,7 @@
 #include <fastdds/dds/topic/Topic.hpp>
 #include <fastdds/dds/topic/TopicDataType.hpp>
 #include <fastdds/dds/topic/TypeSupport.hpp>
+#include <filesystem>
 #include <mutex>
 #include <thread>
 #include <vector>
@@ -554,12 +555,56 @@ runtime::Expected<std::unique_ptr<DetectorNode>> DetectorNode::configure(const N
   }
 
   auto* factory = dds::DomainParticipantFactory::get_instance();
-  impl->participant = factory->create_participant_with_profile(c.domain_id, c.participant_profile);
+  if (c.security.enabled()) {
+    if (std::string e = check_security_config(c.security); !e.empty()) {
+      return runtime::make_error(Status::kInvalidArgument, e);
+    }
+    // The participant profile's QoS plus the builtin security plugins; Fast DDS 2.9 takes only
+    // absolute "file://" URIs.
+    dds::DomainParticipantQos pq;
+    if (factory->get_participant_qos_from_profile(c.participant_profile, pq) !=
+        ReturnCode_t::RETCODE_OK) {
+      return runtime::make_error(
+          Status::kInvalidArgument,
+          "qos.participant: no participant profile '" + c.participant_profile + "'");
+    }
+    auto uri = [](const std::string& f) {
+      return "file://" + std::filesystem::absolute(f).lexically_normal().string();
+    };
+    const std::string& perm_ca =
+        c.security.permissions_ca.empty() ? c.security.identity_ca : c.security.permissions_ca;
+    const std::pair<const char*, std::string> props[] = {
+        {"dds.sec.auth.plugin", "builtin.PKI-DH"},
+        {"dds.sec.auth.builtin.PKI-DH.identity_ca", uri(c.security.identity_ca)},
+        {"dds.sec.auth.builtin.PKI-DH.identity_certificate", uri(c.security.certificate)},
+        {"dds.sec.auth.builtin.PKI-DH.private_key", uri(c.security.private_key)},
+        {"dds.sec.access.plugin", "builtin.Access-Permissions"},
+        {"dds.sec.access.builtin.Access-Permissions.permissions_ca", uri(perm_ca)},
+        {"dds.sec.access.builtin.Access-Permissions.governance", uri(c.security.governance)},
+        {"dds.sec.access.builtin.Access-Permissions.permissions", uri(c.security.permissions)},
+        {"dds.sec.crypto.plugin", "builtin.AES-GCM-GMAC"},
+    };
+    auto& list = pq.properties().properties();
+    for (const auto& [name, value] : props) {
+      list.erase(
+          std::remove_if(list.begin(), list.end(), [&](const auto& p) { return p.name() == name; }),
+          list.end());
+      list.emplace_back(name, value);
+    }
+    impl->participant = factory->create_participant(c.domain_id, pq);
+  } else {
+    impl->participant =
+        factory->create_participant_with_profile(c.domain_id, c.participant_profile);
+  }
   if (impl->participant == nullptr) {
-    return runtime::make_error(Status::kInternal, "DDS: cannot create a participant on domain " +
-                                                      std::to_string(c.domain_id) +
-                                                      " with profile '" + c.participant_profile +
-                                                      "' (see the Fast DDS log above)");
+    return runtime::make_error(
+        Status::kInternal,
+        "DDS: cannot create a participant on domain " + std::to_string(c.domain_id) +
+            " with profile '" + c.participant_profile + "'" +
+            (c.security.enabled() ? " and DDS Security (certificate '" + c.security.certificate +
+                                        "': a wrong CA, key or unsigned document is refused)"
+                                  : std::string()) +
+            " (see the Fast DDS log above)");
   }
   dds::DomainParticipant* p = impl->participant;
   dds::TypeSupport image_type(new sensor_msgs::msg::dds_::Image_PubSubType());

@@ -160,6 +160,28 @@ runtime::Expected<NodeConfig> parse_node_config(const std::string& yaml_text,
     r.finish();
     c.qos_profiles_file = resolve(c.qos_profiles_file, base);
   }
+  if (sub_map(top, "security", &n)) {
+    MapReader r(n, "security", origin, &err);
+    NodeConfig::Security& s = c.security;
+    const std::pair<const char*, std::string*> files[] = {
+        {"identity_ca", &s.identity_ca}, {"certificate", &s.certificate},
+        {"private_key", &s.private_key}, {"permissions_ca", &s.permissions_ca},
+        {"governance", &s.governance},   {"permissions", &s.permissions}};
+    for (const auto& [key, dst] : files) {
+      r.get(key, dst, "a file name");
+      *dst = resolve(*dst, base);
+    }
+    r.finish();
+    if (err.empty()) {
+      if (std::string e = check_security_config(s); !e.empty()) {
+        err = origin + ": " + e;
+      } else if (!s.enabled()) {
+        err = origin +
+              ": security: expected the files identity_ca, certificate, private_key, "
+              "governance, permissions, got an empty map";
+      }
+    }
+  }
   bool have_model = false;
   if (sub_map(top, "model", &n)) {
     MapReader r(n, "model", origin, &err);
@@ -270,6 +292,31 @@ runtime::Expected<NodeConfig> parse_node_config(const std::string& yaml_text,
   top.finish();
   if (!err.empty()) return runtime::make_error(Status::kInvalidArgument, err);
   return c;
+}
+
+std::string check_security_config(const NodeConfig::Security& s) {
+  if (!s.enabled()) return "";
+  const std::pair<const char*, const std::string*> files[] = {
+      {"identity_ca", &s.identity_ca}, {"certificate", &s.certificate},
+      {"private_key", &s.private_key}, {"permissions_ca", &s.permissions_ca},
+      {"governance", &s.governance},   {"permissions", &s.permissions}};
+  for (const auto& [key, file] : files) {
+    const std::string field = std::string("security.") + key;
+    if (file->empty()) {
+      if (std::string(key) == "permissions_ca") continue;  // defaults to identity_ca
+      return field +
+             ": missing (security needs identity_ca, certificate, private_key, "
+             "governance and permissions)";
+    }
+    std::error_code ec;
+    if (!fs::is_regular_file(*file, ec)) {
+      return field + ": expected a readable file, got '" + *file + "' (" +
+             (fs::exists(*file, ec) ? "not a regular file" : "no such file") + ")";
+    }
+    std::ifstream in(*file, std::ios::binary);
+    if (!in) return field + ": cannot open '" + *file + "'";
+  }
+  return "";
 }
 
 runtime::Expected<NodeConfig> load_node_config(const std::string& path) {

@@ -2,7 +2,8 @@
 // docs/component.md has the table of every field. Every key is optional (defaults below) except
 // model.mae; an unknown key, a wrong type or an out-of-range value is an error naming the file,
 // the key path (e.g. "localize.table_threshold"), what was expected and what was found.
-// Relative paths (model.mae, qos.profiles_file) are taken relative to the config file's folder.
+// Relative paths (model.mae, qos.profiles_file, security.*) are taken relative to the config
+// file's folder.
 #pragma once
 
 #include <string>
@@ -32,7 +33,28 @@ struct NodeConfig {
   double degraded_loss_fraction = 0.5;
   double diagnostics_period_s = 1.0;
   PipelineConfig pipeline;  // model dir, localize thresholds, max detections, CPUs, threads
+  // DDS Security (builtin PKI-DH authentication, Access-Permissions, AES-GCM-GMAC crypto) added
+  // to the participant profile's QoS. Off when every field is empty; otherwise every field but
+  // permissions_ca (default: identity_ca) is required and every file must exist (PEM
+  // certificates/key, S/MIME-signed governance and permissions, e.g. from
+  // tools/make_dds_security.sh).
+  struct Security {
+    std::string identity_ca;     // CA certificate that signed the peers' identities
+    std::string certificate;     // this participant's identity certificate
+    std::string private_key;     // its private key
+    std::string permissions_ca;  // CA that signed governance and permissions
+    std::string governance;      // signed governance document (.p7s)
+    std::string permissions;     // signed permissions document (.p7s)
+    bool enabled() const noexcept {
+      return !identity_ca.empty() || !certificate.empty() || !private_key.empty() ||
+             !permissions_ca.empty() || !governance.empty() || !permissions.empty();
+    }
+  } security;
 };
+
+// Checks a security section: "" when it is off or complete with every file present, otherwise
+// a message naming the field ("security.certificate: ...") and the file.
+std::string check_security_config(const NodeConfig::Security& s);
 
 // Parses YAML text; `origin` names the file in messages and gives the folder relative paths
 // are resolved against.
