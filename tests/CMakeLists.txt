@@ -177,6 +177,13 @@ if(ANOMNOVIC_WITH_DDS)
   target_link_libraries(test_dds_security PRIVATE anomnovic_component_dds)
   target_compile_definitions(test_dds_security PRIVATE
     ANOMNOVIC_SECURITY_SCRIPT="${PROJECT_SOURCE_DIR}/tools/make_dds_security.sh")
+  # anomnovic play --video: an MJPG .avi written with cv::VideoWriter -> sensor_msgs/Image.
+  anomnovic_add_test(test_dds_play_video dds dds/test_play_video.cpp)
+  target_link_libraries(test_dds_play_video PRIVATE anomnovic_component_dds opencv_core
+    opencv_videoio)
+  target_include_directories(test_dds_play_video SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+  target_compile_definitions(test_dds_play_video PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+  add_dependencies(test_dds_play_video anomnovic)
   # CycloneDDS interop (only where Cyclone DDS and idlc are installed: idl/cyclone/).
   if(TARGET anomnovic_idl_cyclone)
     enable_language(C)

@@ -8,6 +8,7 @@
 #include <chrono>
 #include <csignal>
 #include <cstdio>
+#include <cstring>
 #include <fastdds/dds/domain/DomainParticipant.hpp>
 #include <fastdds/dds/domain/DomainParticipantFactory.hpp>
 #include <fastdds/dds/publisher/DataWriter.hpp>
@@ -21,8 +22,10 @@
 #include <map>
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
+#include <opencv2/core/utils/logger.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
 #include <string>
 #include <thread>
 #include <vector>
@@ -292,6 +295,7 @@ int run_command(const RunArgs& a) {
 
 struct PlayArgs {
   std::string images;
+  std::string video;
   double rate = 10.0;
   bool loop = false;
   int frames = 0;
@@ -304,15 +308,81 @@ struct PlayArgs {
   double wait_match_s = 10.0;
 };
 
+// A video file read frame by frame with OpenCV's VideoCapture (any container/codec the
+// installed OpenCV can decode), each frame converted to rgb8.
+class VideoSource {
+ public:
+  // Opens the file and reads the first frame, so that a file that cannot be decoded or has no
+  // frames fails before any DDS entity is created.
+  std::string open(const std::string& path) {
+    path_ = path;
+    std::error_code ec;
+    if (!fs::is_regular_file(path, ec)) {
+      return "--video " + path + ": " +
+             (fs::exists(path, ec) ? "not a regular file" : "no such file");
+    }
+    if (!reopen()) return "--video " + path + ": cannot open (not a video OpenCV can decode)";
+    if (!read_raw()) return "--video " + path + ": no frames (nothing could be decoded)";
+    have_pending_ = true;
+    return "";
+  }
+  // The next frame as rgb8 into *out; at the end with loop, starts over. False at the end.
+  bool next(bool loop, cv::Mat* out) {
+    if (!have_pending_ && !read_raw()) {
+      if (!loop || !reopen() || !read_raw()) return false;
+    }
+    have_pending_ = false;
+    if (bgr_.channels() == 1) {
+      cv::cvtColor(bgr_, *out, cv::COLOR_GRAY2RGB);
+    } else if (bgr_.channels() == 4) {
+      cv::cvtColor(bgr_, *out, cv::COLOR_BGRA2RGB);
+    } else {
+      cv::cvtColor(bgr_, *out, cv::COLOR_BGR2RGB);
+    }
+    return true;
+  }
+
+ private:
+  bool reopen() {
+    cap_.release();
+    // OpenCV logs every backend that fails to open the file; our message says it once.
+    const auto level = cv::utils::logging::setLogLevel(cv::utils::logging::LOG_LEVEL_SILENT);
+    const bool ok = cap_.open(path_) && cap_.isOpened();
+    cv::utils::logging::setLogLevel(level);
+    return ok;
+  }
+  bool read_raw() { return cap_.read(bgr_) && !bgr_.empty() && bgr_.depth() == CV_8U; }
+  std::string path_;
+  cv::VideoCapture cap_;
+  cv::Mat bgr_;
+  bool have_pending_ = false;
+};
+
 int play_command(const PlayArgs& a) {
   const char* tag = "anomnovic play";
   if (!(a.rate > 0.0)) {
     std::fprintf(stderr, "%s: --rate: expected > 0, got %g\n", tag, a.rate);
     return 2;
   }
-  auto images = load_images(a.images, tag);
-  if (!images) {
-    std::fprintf(stderr, "%s: %s\n", tag, images.error().message.c_str());
+  if (a.images.empty() == a.video.empty()) {
+    std::fprintf(stderr, "%s: expected one of --images DIR or --video FILE, got %s\n", tag,
+                 a.images.empty() ? "neither" : "both");
+    return 2;
+  }
+  if (!a.video.empty() && a.frame_id_from_file) {
+    std::fprintf(stderr, "%s: --frame-id-from-file: only with --images\n", tag);
+    return 2;
+  }
+  runtime::Expected<std::vector<LoadedImage>> images = std::vector<LoadedImage>{};
+  VideoSource video;
+  if (a.video.empty()) {
+    images = load_images(a.images, tag);
+    if (!images) {
+      std::fprintf(stderr, "%s: %s\n", tag, images.error().message.c_str());
+      return 1;
+    }
+  } else if (std::string e = video.open(a.video); !e.empty()) {
+    std::fprintf(stderr, "%s: %s\n", tag, e.c_str());
     return 1;
   }
   install_stop_handlers();
@@ -341,14 +411,32 @@ int play_command(const PlayArgs& a) {
   const auto period = std::chrono::duration<double>(1.0 / a.rate);
   auto next = std::chrono::steady_clock::now();
   int sent = 0;
+  cv::Mat rgb;
   for (std::size_t i = 0; !g_stop.load(); ++i) {
-    if (i == images->size()) {
-      if (!a.loop && a.frames == 0) break;
-      i = 0;
-    }
     if (a.frames > 0 && sent >= a.frames) break;
-    const LoadedImage& li = (*images)[i];
-    sensor_msgs::msg::Image m = to_message(li, a.frame_id_from_file ? li.name : a.frame_id);
+    sensor_msgs::msg::Image m;
+    if (!a.video.empty()) {
+      if (!video.next(a.loop || a.frames > 0, &rgb)) break;
+      m.header().frame_id(a.frame_id);
+      m.height(static_cast<std::uint32_t>(rgb.rows));
+      m.width(static_cast<std::uint32_t>(rgb.cols));
+      m.encoding("rgb8");
+      m.is_bigendian(0);
+      m.step(static_cast<std::uint32_t>(rgb.cols) * 3);
+      std::vector<std::uint8_t> px(static_cast<std::size_t>(rgb.cols) * rgb.rows * 3);
+      for (int y = 0; y < rgb.rows; ++y) {
+        std::memcpy(px.data() + static_cast<std::size_t>(y) * rgb.cols * 3, rgb.ptr(y),
+                    static_cast<std::size_t>(rgb.cols) * 3);
+      }
+      m.data(std::move(px));
+    } else {
+      if (i == images->size()) {
+        if (!a.loop && a.frames == 0) break;
+        i = 0;
+      }
+      const LoadedImage& li = (*images)[i];
+      m = to_message(li, a.frame_id_from_file ? li.name : a.frame_id);
+    }
     std::this_thread::sleep_until(next);
     next += std::chrono::duration_cast<std::chrono::steady_clock::duration>(period);
     set_stamp_now(m);
@@ -683,9 +771,11 @@ void add_dds_commands(CLI::App* app, int* exit_code) {
   run->add_option("--duration", ra->duration_s, "stop after this many seconds (0: until signal)");
   run->callback([ra, exit_code] { *exit_code = run_command(*ra); });
 
-  auto* play = app->add_subcommand("play", "Publish a folder of images as sensor_msgs/Image");
+  auto* play = app->add_subcommand(
+      "play", "Publish a folder of images or a video file as sensor_msgs/Image");
   auto pa = std::make_shared<PlayArgs>();
-  play->add_option("--images", pa->images, "folder of images")->required();
+  play->add_option("--images", pa->images, "folder of images");
+  play->add_option("--video", pa->video, "video file (OpenCV VideoCapture), instead of --images");
   play->add_option("--rate", pa->rate, "frames per second");
   play->add_flag("--loop", pa->loop, "start over at the end");
   play->add_option("--frames", pa->frames, "stop after N frames (loops as needed; 0: one pass)");
