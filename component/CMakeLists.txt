@@ -30,7 +30,7 @@ target_compile_options(anomnovic PRIVATE ${ANOMNOVIC_WARNINGS})
 # The DDS component and its CLI (run, play, echo, demo): Fast DDS types and QoS, yaml-cpp config.
 if(ANOMNOVIC_WITH_DDS)
   find_package(yaml-cpp REQUIRED)
-  find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs videoio)  # play --video
+  find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs videoio highgui)  # play --video, echo --window
   add_library(anomnovic_component_dds STATIC src/node_config.cpp src/dds_node.cpp
     src/dds_commands.cpp src/ros_qos.cpp)
   target_link_libraries(anomnovic_component_dds PUBLIC anomnovic::component anomnovic::idl

@@ -182,8 +182,9 @@ if(ANOMNOVIC_WITH_DDS)
   target_link_libraries(test_dds_play_video PRIVATE anomnovic_component_dds opencv_core
     opencv_videoio)
   target_include_directories(test_dds_play_video SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
-  target_compile_definitions(test_dds_play_video PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
-  add_dependencies(test_dds_play_video anomnovic)
+  target_compile_definitions(test_dds_play_video PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>"
+    ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data")
+  add_dependencies(test_dds_play_video anomnovic anomnovic-train)  # play --workspace runs it
   # CycloneDDS interop (only where Cyclone DDS and idlc are installed: idl/cyclone/).
   if(TARGET anomnovic_idl_cyclone)
     enable_language(C)

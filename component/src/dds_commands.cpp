@@ -8,6 +8,7 @@
 #include <chrono>
 #include <csignal>
 #include <cstdio>
+#include <cstdlib>
 #include <cstring>
 #include <fastdds/dds/domain/DomainParticipant.hpp>
 #include <fastdds/dds/domain/DomainParticipantFactory.hpp>
@@ -23,6 +24,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/core.hpp>
 #include <opencv2/core/utils/logger.hpp>
+#include <opencv2/highgui.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 #include <opencv2/videoio.hpp>
@@ -183,9 +185,8 @@ bool wait_writer_matched(dds::DataWriter* w, double seconds) {
   return false;
 }
 
-// Boxes of one Detection2DArray drawn onto an RGB image, written as PNG.
-bool write_annotated(const RgbImage& image, const vision_msgs::msg::Detection2DArray& d,
-                     const std::string& path) {
+// Boxes of one Detection2DArray drawn onto an RGB image (returned as BGR for OpenCV).
+cv::Mat annotate(const RgbImage& image, const vision_msgs::msg::Detection2DArray& d) {
   cv::Mat rgb(image.height, image.width, CV_8UC3, const_cast<std::uint8_t*>(image.pixels.data()));
   cv::Mat bgr;
   cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
@@ -209,6 +210,13 @@ bool write_annotated(const RgbImage& image, const vision_msgs::msg::Detection2DA
     cv::putText(bgr, label, cv::Point(r.x + 2, std::max(static_cast<int>(24 * font), r.y - 4)),
                 cv::FONT_HERSHEY_SIMPLEX, font, cv::Scalar(0, 0, 255), thick, cv::LINE_AA);
   }
+  return bgr;
+}
+
+// annotate() written as PNG.
+bool write_annotated(const RgbImage& image, const vision_msgs::msg::Detection2DArray& d,
+                     const std::string& path) {
+  const cv::Mat bgr = annotate(image, d);
   try {
     return cv::imwrite(path, bgr);
   } catch (const cv::Exception&) {
@@ -296,6 +304,10 @@ int run_command(const RunArgs& a) {
 struct PlayArgs {
   std::string images;
   std::string video;
+  int workspace = 0;  // > 0: render this many scenes with anomnovic-train first
+  std::string workspace_dir = "build/play-workspace";
+  std::string workspace_args;  // extra `anomnovic-train workspace` options
+  unsigned workspace_seed = 1;
   double rate = 10.0;
   bool loop = false;
   int frames = 0;
@@ -358,15 +370,53 @@ class VideoSource {
   bool have_pending_ = false;
 };
 
-int play_command(const PlayArgs& a) {
+// The directory of this executable (anomnovic-train is installed beside it).
+std::string self_dir() {
+  char buf[4096];
+  const ssize_t n = readlink("/proc/self/exe", buf, sizeof(buf) - 1);
+  if (n <= 0) return ".";
+  buf[n] = '\0';
+  return fs::path(buf).parent_path().string();
+}
+
+// `play --workspace N`: renders N synthetic workspace scenes with `anomnovic-train workspace
+// --split test` (beside this executable) into `a.workspace_dir` (resumable: scenes already there
+// are kept) and returns the images folder to play; "" after reporting an error.
+std::string render_workspace(const PlayArgs& a, const char* tag) {
+  const std::string exe = self_dir() + "/anomnovic-train";
+  std::error_code ec;
+  if (!fs::is_regular_file(exe, ec)) {
+    std::fprintf(stderr, "%s: --workspace: %s not found (built with the training tools?)\n", tag,
+                 exe.c_str());
+    return {};
+  }
+  const std::string cmd =
+      "'" + exe + "' workspace --split test --count " + std::to_string(a.workspace) + " --seed " +
+      std::to_string(a.workspace_seed) + " --out '" + a.workspace_dir + "' " + a.workspace_args;
+  std::fprintf(stderr, "%s: rendering: %s\n", tag, cmd.c_str());
+  const int rc = std::system(cmd.c_str());
+  if (rc != 0) {
+    std::fprintf(stderr, "%s: --workspace: the renderer failed (status %d)\n", tag, rc);
+    return {};
+  }
+  return (fs::path(a.workspace_dir) / "images").string();
+}
+
+int play_command(const PlayArgs& a_in) {
   const char* tag = "anomnovic play";
-  if (!(a.rate > 0.0)) {
-    std::fprintf(stderr, "%s: --rate: expected > 0, got %g\n", tag, a.rate);
+  PlayArgs a = a_in;
+  const int sources = int(!a.images.empty()) + int(!a.video.empty()) + int(a.workspace > 0);
+  if (sources != 1) {
+    std::fprintf(stderr, "%s: expected exactly one of --images DIR, --video FILE, --workspace N\n",
+                 tag);
     return 2;
   }
-  if (a.images.empty() == a.video.empty()) {
-    std::fprintf(stderr, "%s: expected one of --images DIR or --video FILE, got %s\n", tag,
-                 a.images.empty() ? "neither" : "both");
+  if (a.workspace > 0) {
+    a.images = render_workspace(a, tag);
+    if (a.images.empty()) return 1;
+  }
+  if (!(a.rate > 0.0)) {
+    std::fprintf(stderr, "%s: --rate: expected > 0, got %g\n", tag, a.rate);
     return 2;
   }
   if (!a.video.empty() && a.frame_id_from_file) {
@@ -452,6 +502,7 @@ int play_command(const PlayArgs& a) {
 struct EchoArgs {
   std::string topic = "/anomnovic/detections";
   int domain = 0;
+  bool window = false;  // show the annotated images in a window (with --images)
   std::string out;
   std::string images;
   int count = 0;
@@ -462,9 +513,27 @@ struct EchoArgs {
 
 int echo_command(const EchoArgs& a) {
   const char* tag = "anomnovic echo";
-  if (a.out.empty() != a.images.empty()) {
-    std::fprintf(stderr, "%s: --out and --images go together (draw onto DIR/<frame_id>)\n", tag);
+  if ((a.out.empty() && !a.window) != a.images.empty()) {
+    std::fprintf(stderr,
+                 "%s: --images goes with --out DIR and/or --window (draw onto DIR/<frame_id>)\n",
+                 tag);
     return 2;
+  }
+  const char* kWindow = "anomnovic echo";
+  if (a.window) {
+    const char* display = std::getenv("DISPLAY");
+    const char* wayland = std::getenv("WAYLAND_DISPLAY");
+    if ((display == nullptr || *display == '\0') && (wayland == nullptr || *wayland == '\0')) {
+      std::fprintf(stderr, "%s: --window: no display (DISPLAY and WAYLAND_DISPLAY are unset)\n",
+                   tag);
+      return 2;
+    }
+    try {
+      cv::namedWindow(kWindow, cv::WINDOW_NORMAL);
+    } catch (const cv::Exception& e) {
+      std::fprintf(stderr, "%s: --window: cannot open a window: %s\n", tag, e.what());
+      return 2;
+    }
   }
   if (!a.out.empty()) {
     std::error_code ec;
@@ -510,16 +579,22 @@ int echo_command(const EchoArgs& a) {
       ++got;
       std::printf("%s\n", one_line(d).c_str());
       std::fflush(stdout);
-      if (!a.out.empty()) {
+      if (!a.images.empty()) {
         const fs::path src = fs::path(a.images) / d.header().frame_id();
         auto img = read_rgb(src.string());
         if (!img) {
           std::fprintf(stderr, "%s: no image for frame_id '%s': %s\n", tag,
                        d.header().frame_id().c_str(), img.error().message.c_str());
         } else {
-          const std::string dst = (fs::path(a.out) / (src.stem().string() + ".png")).string();
-          if (!write_annotated(*img, d, dst)) {
-            std::fprintf(stderr, "%s: %s: cannot write PNG\n", tag, dst.c_str());
+          if (!a.out.empty()) {
+            const std::string dst = (fs::path(a.out) / (src.stem().string() + ".png")).string();
+            if (!write_annotated(*img, d, dst)) {
+              std::fprintf(stderr, "%s: %s: cannot write PNG\n", tag, dst.c_str());
+            }
+          }
+          if (a.window) {
+            cv::imshow(kWindow, annotate(*img, d));
+            cv::waitKey(1);
           }
         }
       }
@@ -776,6 +851,12 @@ void add_dds_commands(CLI::App* app, int* exit_code) {
   auto pa = std::make_shared<PlayArgs>();
   play->add_option("--images", pa->images, "folder of images");
   play->add_option("--video", pa->video, "video file (OpenCV VideoCapture), instead of --images");
+  play->add_option("--workspace", pa->workspace,
+                   "render N synthetic workspace scenes (anomnovic-train workspace) and play them");
+  play->add_option("--workspace-dir", pa->workspace_dir, "where --workspace renders (resumable)");
+  play->add_option("--workspace-seed", pa->workspace_seed, "renderer seed for --workspace");
+  play->add_option("--workspace-args", pa->workspace_args,
+                   "more renderer options, e.g. \"--resolution 640x480 --data data\"");
   play->add_option("--rate", pa->rate, "frames per second");
   play->add_flag("--loop", pa->loop, "start over at the end");
   play->add_option("--frames", pa->frames, "stop after N frames (loops as needed; 0: one pass)");
@@ -791,6 +872,7 @@ void add_dds_commands(CLI::App* app, int* exit_code) {
   auto ea = std::make_shared<EchoArgs>();
   echo->add_option("--topic", ea->topic, "ROS topic");
   echo->add_option("--out", ea->out, "folder for annotated images (with --images)");
+  echo->add_flag("--window", ea->window, "show the annotated images in a window (with --images)");
   echo->add_option("--images", ea->images, "folder holding the images named by frame_id");
   echo->add_option("--count", ea->count, "exit after N messages");
   echo->add_option("--timeout", ea->timeout_s, "exit after S seconds without a message");

@@ -193,10 +193,85 @@ TEST_F(PlayVideo, BadFilesAreNamed) {
 
   r = anomnovic::testing::run_command(play("--video " + garbage + " --images " + dir_));
   EXPECT_EQ(r.exit_code, 2) << r.output;
-  EXPECT_NE(r.output.find("got both"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("exactly one of --images DIR, --video FILE, --workspace N"),
+            std::string::npos)
+      << r.output;
   r = anomnovic::testing::run_command(play("--rate 5"));
   EXPECT_EQ(r.exit_code, 2) << r.output;
-  EXPECT_NE(r.output.find("--images DIR or --video FILE"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("exactly one of --images DIR, --video FILE, --workspace N"),
+            std::string::npos)
+      << r.output;
+  r = anomnovic::testing::run_command(play("--workspace 2 --video " + garbage));
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+}
+
+// play --workspace N: the synthetic workspace renderer (anomnovic-train beside anomnovic) ->
+// sensor_msgs/Image frames of the rendered scenes.
+TEST_F(PlayVideo, WorkspaceRendererFramesArrive) {
+  ASSERT_EQ(anomnovic::testing::load_dds_profiles_once(component::default_qos_profiles_file()), "");
+  ASSERT_TRUE(fs::exists(std::string(ANOMNOVIC_DATA_DIR) + "/objects/objects.json"))
+      << "run tools/fetch_data.sh";
+  const std::string topic = "/play_ws_" + std::to_string(getpid()) + "/image_raw";
+  auto* f = dds::DomainParticipantFactory::get_instance();
+  dds::DomainParticipant* p =
+      f->create_participant_with_profile(kDomain, std::string(qos::kParticipantLoopback));
+  ASSERT_NE(p, nullptr);
+  struct Cleanup {
+    dds::DomainParticipant* p;
+    ~Cleanup() {
+      p->delete_contained_entities();
+      dds::DomainParticipantFactory::get_instance()->delete_participant(p);
+    }
+  } cleanup{p};
+  dds::TypeSupport type(new sensor_msgs::msg::ImagePubSubType());
+  ASSERT_EQ(type.register_type(p), ReturnCode_t::RETCODE_OK);
+  dds::Topic* t = p->create_topic(idl::ros_topic_to_dds(topic).name, type.get_type_name(),
+                                  dds::TOPIC_QOS_DEFAULT);
+  ASSERT_NE(t, nullptr);
+  dds::Subscriber* sub = p->create_subscriber(dds::SUBSCRIBER_QOS_DEFAULT);
+  dds::DataReaderQos rq = sub->get_default_datareader_qos();
+  rq.reliability().kind = dds::BEST_EFFORT_RELIABILITY_QOS;
+  rq.history().kind = dds::KEEP_LAST_HISTORY_QOS;
+  rq.history().depth = 100;
+  dds::DataReader* r = sub->create_datareader(t, rq);
+  ASSERT_NE(r, nullptr);
+  const std::string ws = dir_ + "/ws";
+  const auto res = anomnovic::testing::run_command(
+      play("--workspace 2 --workspace-dir " + ws + " --workspace-seed 9 --workspace-args '" +
+           "--resolution 160x120 --data " + ANOMNOVIC_DATA_DIR + "' --frame-id-from-file" +
+           " --rate 20 --frames 6 --domain " + std::to_string(kDomain) + " --topic " + topic +
+           " --loopback --wait-match 10"));
+  ASSERT_EQ(res.exit_code, 0) << res.output;
+  EXPECT_TRUE(fs::exists(ws + "/images/000000.png"));
+  EXPECT_TRUE(fs::exists(ws + "/images/000001.png"));
+  EXPECT_TRUE(fs::exists(ws + "/gt.json"));
+  int got = 0;
+  sensor_msgs::msg::Image img;
+  dds::SampleInfo info;
+  while (r->take_next_sample(&img, &info) == ReturnCode_t::RETCODE_OK) {
+    if (!info.valid_data) continue;
+    ++got;
+    EXPECT_EQ(img.width(), 160u);
+    EXPECT_EQ(img.height(), 120u);
+    EXPECT_EQ(img.encoding(), "rgb8");
+    const std::string id = img.header().frame_id();
+    EXPECT_TRUE(id == "000000.png" || id == "000001.png") << id;
+  }
+  EXPECT_GE(got, 4) << res.output;
+  // A renderer error (bad resolution) is reported and nothing is published.
+  const auto bad = anomnovic::testing::run_command(play("--workspace 1 --workspace-dir " + dir_ +
+                                                        "/ws2 --workspace-args '--resolution 0x0'" +
+                                                        " --wait-match 0"));
+  EXPECT_EQ(bad.exit_code, 1) << bad.output;
+  EXPECT_NE(bad.output.find("--workspace: the renderer failed"), std::string::npos) << bad.output;
+}
+
+TEST(EchoWindow, NoDisplayIsAClearError) {
+  const auto r = anomnovic::testing::run_command("env -u DISPLAY -u WAYLAND_DISPLAY timeout 20 " +
+                                                 std::string(ANOMNOVIC_CLI_PATH) +
+                                                 " echo --window --images . --timeout 1");
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("--window: no display"), std::string::npos) << r.output;
 }
 
 }  // namespace
