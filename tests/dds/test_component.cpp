@@ -40,6 +40,7 @@
 #include "random_mae.hpp"
 #include "run_command.hpp"
 #include "sensor_msgs/msg/ImagePubSubTypes.h"
+#include "test_frames.hpp"
 #include "vision_msgs/msg/Detection2DArrayPubSubTypes.h"
 
 namespace {
@@ -122,17 +123,7 @@ sensor_msgs::msg::Image make_image(int w, int h, unsigned seed, std::int32_t sec
   m.height(static_cast<std::uint32_t>(h));
   m.encoding("rgb8");
   m.step(static_cast<std::uint32_t>(w) * 3);
-  std::vector<std::uint8_t> px(static_cast<std::size_t>(w) * h * 3);
-  std::mt19937 rng(seed);
-  for (int y = 0; y < h; ++y) {
-    for (int x = 0; x < w; ++x) {
-      std::uint8_t* p = &px[(static_cast<std::size_t>(y) * w + x) * 3];
-      const bool blob = x > w / 3 && x < w / 2 && y > h / 3 && y < h / 2;
-      p[0] = blob ? 250 : static_cast<std::uint8_t>(rng() % 64 + 96);
-      p[1] = blob ? 20 : static_cast<std::uint8_t>(rng() % 64 + 96);
-      p[2] = static_cast<std::uint8_t>(rng() % 64 + 80);
-    }
-  }
+  std::vector<std::uint8_t> px = anomnovic::testing::blob_frame_rgb(w, h, seed);
   m.data(std::move(px));
   return m;
 }
@@ -179,10 +170,7 @@ class ComponentTest : public ::testing::Test {
     n.pipeline.max_detections = 8;
     n.pipeline.max_frame_width = 640;
     n.pipeline.max_frame_height = 480;
-    n.pipeline.localize.table_threshold = 0.3f;
-    n.pipeline.localize.anomaly_threshold = 0.3f;
-    n.pipeline.localize.recon_threshold = 0.3f;
-    n.pipeline.localize.min_area = 4;
+    anomnovic::testing::loose_localize(n.pipeline.localize);
     n.diagnostics_period_s = 0.2;
     n.stale_after_s = 0.6;
     return n;

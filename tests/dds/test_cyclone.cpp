@@ -28,6 +28,7 @@
 #include "dds_test_support.hpp"
 #include "random_mae.hpp"
 #include "sensor_msgs/msg/dds_/Image.h"
+#include "test_frames.hpp"
 #include "vision_msgs/msg/dds_/Detection2DArray.h"
 
 namespace {
@@ -74,15 +75,7 @@ class CycloneInteropTest : public ::testing::Test {
 
 TEST_F(CycloneInteropTest, CyclonePublisherAndSubscriberExchangeImagesAndDetections) {
   // The component, as in test_dds_component: a tiny random MAE with loose thresholds.
-  runtime::MaeConfig c;
-  c.image_size = 64;
-  c.patch_size = 16;
-  c.enc_width = 32;
-  c.enc_depth = 1;
-  c.enc_heads = 2;
-  c.dec_width = 32;
-  c.dec_depth = 1;
-  c.dec_heads = 2;
+  runtime::MaeConfig c = anomnovic::testing::tiny_mae_config();
   ASSERT_TRUE(anomnovic::testing::write_random_mae(c, dir_ + "/model", 3));
   component::NodeConfig cfg;
   cfg.domain_id = kDomain;
@@ -95,27 +88,14 @@ TEST_F(CycloneInteropTest, CyclonePublisherAndSubscriberExchangeImagesAndDetecti
   cfg.pipeline.max_detections = 8;
   cfg.pipeline.max_frame_width = 640;
   cfg.pipeline.max_frame_height = 480;
-  cfg.pipeline.localize.table_threshold = 0.3f;
-  cfg.pipeline.localize.anomaly_threshold = 0.3f;
-  cfg.pipeline.localize.recon_threshold = 0.3f;
-  cfg.pipeline.localize.min_area = 4;
+  anomnovic::testing::loose_localize(cfg.pipeline.localize);
   auto node = component::DetectorNode::configure(cfg);
   ASSERT_TRUE(node) << node.error().message;
   ASSERT_TRUE((*node)->activate());
 
   // The frame, and the reference boxes from Pipeline::process on the same pixels.
   const int w = 160, h = 120;
-  std::vector<std::uint8_t> px(static_cast<std::size_t>(w) * h * 3);
-  std::mt19937 rng(5);
-  for (int y = 0; y < h; ++y) {
-    for (int x = 0; x < w; ++x) {
-      std::uint8_t* p = &px[(static_cast<std::size_t>(y) * w + x) * 3];
-      const bool blob = x > w / 3 && x < w / 2 && y > h / 3 && y < h / 2;
-      p[0] = blob ? 250 : static_cast<std::uint8_t>(rng() % 64 + 96);
-      p[1] = blob ? 20 : static_cast<std::uint8_t>(rng() % 64 + 96);
-      p[2] = static_cast<std::uint8_t>(rng() % 64 + 80);
-    }
-  }
+  std::vector<std::uint8_t> px = anomnovic::testing::blob_frame_rgb(w, h, 5);
   auto ref = component::Pipeline::configure(cfg.pipeline);
   ASSERT_TRUE(ref) << ref.error().message;
   component::Detections want = ref->make_detections();

@@ -46,6 +46,35 @@ constexpr int kW = 64, kH = 48, kFrames = 8;
 // Frame k of the test video: one flat colour (RGB), far apart for neighbouring k.
 cv::Vec3i colour(int k) { return {30 + 25 * k, 220 - 25 * k, (k % 2) ? 60 : 180}; }
 
+// A best-effort (play's writer is sensor data), keep-last-100 sensor_msgs/Image reader on its
+// own loopback participant; reader is null if any entity could not be made.
+struct ImageReader {
+  explicit ImageReader(const std::string& topic) {
+    p = dds::DomainParticipantFactory::get_instance()->create_participant_with_profile(
+        kDomain, std::string(qos::kParticipantLoopback));
+    if (p == nullptr) return;
+    dds::TypeSupport type(new sensor_msgs::msg::ImagePubSubType());
+    if (type.register_type(p) != ReturnCode_t::RETCODE_OK) return;
+    dds::Topic* t = p->create_topic(idl::ros_topic_to_dds(topic).name, type.get_type_name(),
+                                    dds::TOPIC_QOS_DEFAULT);
+    if (t == nullptr) return;
+    dds::Subscriber* sub = p->create_subscriber(dds::SUBSCRIBER_QOS_DEFAULT);
+    dds::DataReaderQos rq = sub->get_default_datareader_qos();
+    rq.reliability().kind = dds::BEST_EFFORT_RELIABILITY_QOS;
+    rq.durability().kind = dds::VOLATILE_DURABILITY_QOS;
+    rq.history().kind = dds::KEEP_LAST_HISTORY_QOS;
+    rq.history().depth = 100;
+    reader = sub->create_datareader(t, rq);
+  }
+  ~ImageReader() {
+    if (p == nullptr) return;
+    p->delete_contained_entities();
+    dds::DomainParticipantFactory::get_instance()->delete_participant(p);
+  }
+  dds::DomainParticipant* p = nullptr;
+  dds::DataReader* reader = nullptr;
+};
+
 class PlayVideo : public ::testing::Test {
  protected:
   void SetUp() override {
@@ -77,30 +106,9 @@ TEST_F(PlayVideo, FramesArriveAsRgb8InOrderAndLoop) {
   ASSERT_TRUE(write_video(video, kFrames)) << "cv::VideoWriter cannot write MJPG .avi here";
 
   const std::string topic = "/play_video_" + std::to_string(getpid()) + "/image_raw";
-  auto* f = dds::DomainParticipantFactory::get_instance();
-  dds::DomainParticipant* p =
-      f->create_participant_with_profile(kDomain, std::string(qos::kParticipantLoopback));
-  ASSERT_NE(p, nullptr);
-  struct Cleanup {
-    dds::DomainParticipant* p;
-    ~Cleanup() {
-      p->delete_contained_entities();
-      dds::DomainParticipantFactory::get_instance()->delete_participant(p);
-    }
-  } cleanup{p};
-  dds::TypeSupport type(new sensor_msgs::msg::ImagePubSubType());
-  ASSERT_EQ(type.register_type(p), ReturnCode_t::RETCODE_OK);
-  dds::Topic* t = p->create_topic(idl::ros_topic_to_dds(topic).name, type.get_type_name(),
-                                  dds::TOPIC_QOS_DEFAULT);
-  ASSERT_NE(t, nullptr);
-  dds::Subscriber* sub = p->create_subscriber(dds::SUBSCRIBER_QOS_DEFAULT);
-  dds::DataReaderQos rq = sub->get_default_datareader_qos();
-  rq.reliability().kind = dds::BEST_EFFORT_RELIABILITY_QOS;  // play's writer is sensor data
-  rq.durability().kind = dds::VOLATILE_DURABILITY_QOS;
-  rq.history().kind = dds::KEEP_LAST_HISTORY_QOS;
-  rq.history().depth = 100;
-  dds::DataReader* r = sub->create_datareader(t, rq);
-  ASSERT_NE(r, nullptr);
+  ImageReader reader(topic);
+  ASSERT_NE(reader.reader, nullptr);
+  dds::DataReader* r = reader.reader;
 
   // 12 frames of an 8-frame video: plays it once and starts over.
   anomnovic::testing::RunResult res{-1, ""};
@@ -212,29 +220,9 @@ TEST_F(PlayVideo, WorkspaceRendererFramesArrive) {
   ASSERT_TRUE(fs::exists(std::string(ANOMNOVIC_DATA_DIR) + "/objects/objects.json"))
       << "run tools/fetch_data.sh";
   const std::string topic = "/play_ws_" + std::to_string(getpid()) + "/image_raw";
-  auto* f = dds::DomainParticipantFactory::get_instance();
-  dds::DomainParticipant* p =
-      f->create_participant_with_profile(kDomain, std::string(qos::kParticipantLoopback));
-  ASSERT_NE(p, nullptr);
-  struct Cleanup {
-    dds::DomainParticipant* p;
-    ~Cleanup() {
-      p->delete_contained_entities();
-      dds::DomainParticipantFactory::get_instance()->delete_participant(p);
-    }
-  } cleanup{p};
-  dds::TypeSupport type(new sensor_msgs::msg::ImagePubSubType());
-  ASSERT_EQ(type.register_type(p), ReturnCode_t::RETCODE_OK);
-  dds::Topic* t = p->create_topic(idl::ros_topic_to_dds(topic).name, type.get_type_name(),
-                                  dds::TOPIC_QOS_DEFAULT);
-  ASSERT_NE(t, nullptr);
-  dds::Subscriber* sub = p->create_subscriber(dds::SUBSCRIBER_QOS_DEFAULT);
-  dds::DataReaderQos rq = sub->get_default_datareader_qos();
-  rq.reliability().kind = dds::BEST_EFFORT_RELIABILITY_QOS;
-  rq.history().kind = dds::KEEP_LAST_HISTORY_QOS;
-  rq.history().depth = 100;
-  dds::DataReader* r = sub->create_datareader(t, rq);
-  ASSERT_NE(r, nullptr);
+  ImageReader reader(topic);
+  ASSERT_NE(reader.reader, nullptr);
+  dds::DataReader* r = reader.reader;
   const std::string ws = dir_ + "/ws";
   const auto res = anomnovic::testing::run_command(
       play("--workspace 2 --workspace-dir " + ws + " --workspace-seed 9 --workspace-args '" +

@@ -39,6 +39,7 @@
 #include "dds_test_support.hpp"
 #include "random_mae.hpp"
 #include "sensor_msgs/msg/ImagePubSubTypes.h"
+#include "test_frames.hpp"
 #include "vision_msgs/msg/Detection2DArrayPubSubTypes.h"
 
 extern char** environ;
@@ -180,17 +181,7 @@ sensor_msgs::msg::Image make_image(int w, int h, unsigned seed) {
   m.height(static_cast<std::uint32_t>(h));
   m.encoding("rgb8");
   m.step(static_cast<std::uint32_t>(w) * 3);
-  std::vector<std::uint8_t> px(static_cast<std::size_t>(w) * h * 3);
-  std::mt19937 rng(seed);
-  for (int y = 0; y < h; ++y) {
-    for (int x = 0; x < w; ++x) {
-      std::uint8_t* p = &px[(static_cast<std::size_t>(y) * w + x) * 3];
-      const bool blob = x > w / 3 && x < w / 2 && y > h / 3 && y < h / 2;
-      p[0] = blob ? 250 : static_cast<std::uint8_t>(rng() % 64 + 96);
-      p[1] = blob ? 20 : static_cast<std::uint8_t>(rng() % 64 + 96);
-      p[2] = static_cast<std::uint8_t>(rng() % 64 + 80);
-    }
-  }
+  std::vector<std::uint8_t> px = anomnovic::testing::blob_frame_rgb(w, h, seed);
   m.data(std::move(px));
   return m;
 }
@@ -259,15 +250,7 @@ class RecoveryTest : public ::testing::Test {
   // A tiny random MAE (64 px) with thresholds loose enough to give boxes; configured and
   // activated once: nothing in the tests restarts it.
   void start_node(int domain) {
-    runtime::MaeConfig c;
-    c.image_size = 64;
-    c.patch_size = 16;
-    c.enc_width = 32;
-    c.enc_depth = 1;
-    c.enc_heads = 2;
-    c.dec_width = 32;
-    c.dec_depth = 1;
-    c.dec_heads = 2;
+    runtime::MaeConfig c = anomnovic::testing::tiny_mae_config();
     ASSERT_TRUE(anomnovic::testing::write_random_mae(c, dir_ + "/model", 3));
     component::NodeConfig n;
     n.domain_id = domain;
@@ -280,10 +263,7 @@ class RecoveryTest : public ::testing::Test {
     n.pipeline.max_detections = 8;
     n.pipeline.max_frame_width = 640;
     n.pipeline.max_frame_height = 480;
-    n.pipeline.localize.table_threshold = 0.3f;
-    n.pipeline.localize.anomaly_threshold = 0.3f;
-    n.pipeline.localize.recon_threshold = 0.3f;
-    n.pipeline.localize.min_area = 4;
+    anomnovic::testing::loose_localize(n.pipeline.localize);
     auto node = DetectorNode::configure(n, {&Processed::observe, &processed_});
     ASSERT_TRUE(node) << node.error().message;
     node_ = std::move(*node);

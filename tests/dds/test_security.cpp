@@ -39,6 +39,7 @@
 #include "dds_test_support.hpp"
 #include "random_mae.hpp"
 #include "sensor_msgs/msg/ImagePubSubTypes.h"
+#include "test_frames.hpp"
 #include "vision_msgs/msg/Detection2DArrayPubSubTypes.h"
 
 namespace {
@@ -115,17 +116,7 @@ sensor_msgs::msg::Image make_image(int w, int h, std::int32_t sec, const std::st
   m.height(static_cast<std::uint32_t>(h));
   m.encoding("rgb8");
   m.step(static_cast<std::uint32_t>(w) * 3);
-  std::vector<std::uint8_t> px(static_cast<std::size_t>(w) * h * 3);
-  std::mt19937 rng(7);
-  for (int y = 0; y < h; ++y) {
-    for (int x = 0; x < w; ++x) {
-      std::uint8_t* p = &px[(static_cast<std::size_t>(y) * w + x) * 3];
-      const bool blob = x > w / 3 && x < w / 2 && y > h / 3 && y < h / 2;
-      p[0] = blob ? 250 : static_cast<std::uint8_t>(rng() % 64 + 96);
-      p[1] = blob ? 20 : static_cast<std::uint8_t>(rng() % 64 + 96);
-      p[2] = static_cast<std::uint8_t>(rng() % 64 + 80);
-    }
-  }
+  std::vector<std::uint8_t> px = anomnovic::testing::blob_frame_rgb(w, h, 7);
   m.data(std::move(px));
   return m;
 }
@@ -160,15 +151,7 @@ TEST(DdsSecurityNode, SameCaPeerGetsDetectionsAndUnsecuredPeerGetsNone) {
        {peer_profile, qos::ProfileKind::kParticipantProfile}}};
   ASSERT_EQ(qos::load_profiles(tmp.path + "/sec/security_profiles.xml", required), "");
 
-  runtime::MaeConfig m;
-  m.image_size = 64;
-  m.patch_size = 16;
-  m.enc_width = 32;
-  m.enc_depth = 1;
-  m.enc_heads = 2;
-  m.dec_width = 32;
-  m.dec_depth = 1;
-  m.dec_heads = 2;
+  runtime::MaeConfig m = anomnovic::testing::tiny_mae_config();
   ASSERT_TRUE(anomnovic::testing::write_random_mae(m, tmp.path + "/model", 3));
 
   // The node's config file: every path relative to its folder.

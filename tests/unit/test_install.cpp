@@ -18,6 +18,7 @@
 
 #include "random_mae.hpp"
 #include "run_command.hpp"
+#include "test_frames.hpp"
 
 namespace {
 
@@ -111,15 +112,7 @@ TEST_F(InstallTest, ExamplesEmbedBuildsAgainstTheInstalledPackageAndMatchesDetec
   ASSERT_TRUE(fs::exists(exe));
 
   // A random 64 px MAE with loose thresholds (localize.json, read by both programs).
-  anomnovic::runtime::MaeConfig c;
-  c.image_size = 64;
-  c.patch_size = 16;
-  c.enc_width = 32;
-  c.enc_depth = 1;
-  c.enc_heads = 2;
-  c.dec_width = 32;
-  c.dec_depth = 1;
-  c.dec_heads = 2;
+  const anomnovic::runtime::MaeConfig c = anomnovic::testing::tiny_mae_config();
   const std::string model = dir_ + "/model";
   ASSERT_TRUE(anomnovic::testing::write_random_mae(c, model, 3));
   std::ofstream(model + "/localize.json")

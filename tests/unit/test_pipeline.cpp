@@ -17,6 +17,7 @@
 #include "anomnovic/component/pipeline.hpp"
 #include "anomnovic/component/preprocess.hpp"
 #include "random_mae.hpp"
+#include "test_frames.hpp"
 
 namespace {
 
@@ -191,15 +192,7 @@ class PipelineTest : public ::testing::Test {
             ("anomnovic_pipeline_" + std::to_string(getpid()) + "_" +
              ::testing::UnitTest::GetInstance()->current_test_info()->name()))
                .string();
-    runtime::MaeConfig c;
-    c.image_size = 64;
-    c.patch_size = 16;
-    c.enc_width = 32;
-    c.enc_depth = 1;
-    c.enc_heads = 2;
-    c.dec_width = 32;
-    c.dec_depth = 1;
-    c.dec_heads = 2;
+    runtime::MaeConfig c = anomnovic::testing::tiny_mae_config();
     ASSERT_TRUE(anomnovic::testing::write_random_mae(c, dir_ + "/model", 5));
     cfg_.model_dir = dir_ + "/model";
     cfg_.max_detections = 8;
@@ -207,10 +200,7 @@ class PipelineTest : public ::testing::Test {
     cfg_.max_frame_height = 480;
     cfg_.threads = 2;
     // Loose thresholds so a random MAE yields boxes.
-    cfg_.localize.table_threshold = 0.3f;
-    cfg_.localize.anomaly_threshold = 0.3f;
-    cfg_.localize.recon_threshold = 0.3f;
-    cfg_.localize.min_area = 4;
+    anomnovic::testing::loose_localize(cfg_.localize);
   }
   void TearDown() override { fs::remove_all(dir_); }
   std::string dir_;
