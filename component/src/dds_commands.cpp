@@ -32,6 +32,7 @@
 #include <thread>
 #include <vector>
 
+#include "anomnovic/component/cli.hpp"
 #include "anomnovic/component/dds_node.hpp"
 #include "anomnovic/component/image_io.hpp"
 #include "anomnovic/component/localize_config.hpp"
@@ -370,20 +371,11 @@ class VideoSource {
   bool have_pending_ = false;
 };
 
-// The directory of this executable (anomnovic-train is installed beside it).
-std::string self_dir() {
-  char buf[4096];
-  const ssize_t n = readlink("/proc/self/exe", buf, sizeof(buf) - 1);
-  if (n <= 0) return ".";
-  buf[n] = '\0';
-  return fs::path(buf).parent_path().string();
-}
-
 // `play --workspace N`: renders N synthetic workspace scenes with `anomnovic-train workspace
 // --split test` (beside this executable) into `a.workspace_dir` (resumable: scenes already there
 // are kept) and returns the images folder to play; "" after reporting an error.
 std::string render_workspace(const PlayArgs& a, const char* tag) {
-  const std::string exe = self_dir() + "/anomnovic-train";
+  const std::string exe = executable_dir() + "/anomnovic-train";
   std::error_code ec;
   if (!fs::is_regular_file(exe, ec)) {
     std::fprintf(stderr, "%s: --workspace: %s not found (built with the training tools?)\n", tag,

@@ -1,4 +1,6 @@
 // infer_mae.cpp: `anomnovic infer mae --model DIR --image FILE --out out.npy`.
+#include <unistd.h>
+
 #include <cstdio>
 #include <cstring>
 
@@ -111,6 +113,16 @@ void add_infer_commands(CLI::App* app, int* exit_code) {
   mae->callback([args, exit_code] { *exit_code = infer_mae(*args); });
   add_infer_tower_command(infer, exit_code);
   add_infer_decoder_command(infer, exit_code);
+}
+
+std::string executable_dir() {
+  char buf[4096];
+  const ssize_t n = readlink("/proc/self/exe", buf, sizeof(buf) - 1);
+  if (n <= 0) return ".";
+  buf[n] = '\0';
+  const std::string path(buf);
+  const std::size_t slash = path.rfind('/');
+  return slash == std::string::npos ? "." : path.substr(0, slash);
 }
 
 }  // namespace anomnovic::component

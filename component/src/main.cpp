@@ -17,18 +17,8 @@
 
 namespace {
 
-std::string self_dir() {
-  char buf[4096];
-  const ssize_t n = readlink("/proc/self/exe", buf, sizeof(buf) - 1);
-  if (n <= 0) return ".";
-  buf[n] = '\0';
-  std::string path(buf);
-  const std::size_t slash = path.rfind('/');
-  return slash == std::string::npos ? "." : path.substr(0, slash);
-}
-
 int exec_bench(int argc, char** argv, int bench_index) {
-  const std::string exe = self_dir() + "/anomnovic-bench";
+  const std::string exe = anomnovic::component::executable_dir() + "/anomnovic-bench";
   std::vector<char*> args;
   args.push_back(const_cast<char*>(exe.c_str()));
   for (int i = bench_index + 1; i < argc; ++i) args.push_back(argv[i]);

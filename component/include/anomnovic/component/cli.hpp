@@ -27,6 +27,10 @@ struct ResolvedRuntime {
 };
 runtime::Expected<ResolvedRuntime> resolve_runtime(const RuntimeOptions& options);
 
+// The directory of the running executable (from /proc/self/exe; "." if unknown): where the
+// sibling tools anomnovic-bench and anomnovic-train are installed.
+std::string executable_dir();
+
 // `anomnovic infer mae`: registers the subcommand; the callback sets *exit_code.
 void add_infer_commands(CLI::App* app, int* exit_code);
 // `anomnovic infer tower` (CLIP image tower, infer_tower.cpp): added under `infer`.
