@@ -246,14 +246,14 @@ Sample make_sample(const cv::Mat& image, const cv::Mat& table_mask,
     const cv::Point2f centre(c.x + 0.5f, c.y + 0.5f);
     if (chance(rng, cfg.p_shadow)) {
       // A soft, offset, darkening footprint; clipped to the table, never in the anomaly mask.
-      cv::Mat shadow = cv::Mat::zeros(s, s, CV_8UC1), tmp_mask = cv::Mat::zeros(s, s, CV_8UC1);
-      cv::Mat black(sp.rgba.size(), CV_8UC4, cv::Scalar(255, 255, 255, 0));
-      std::vector<cv::Mat> ch = {alpha, alpha, alpha, alpha};
-      cv::merge(ch, black);
+      // The sprite's alpha as a grey footprint, pasted offset onto an empty canvas.
+      cv::Mat footprint;
+      cv::merge(std::vector<cv::Mat>{alpha, alpha, alpha, alpha}, footprint);
       const float off = float(0.06 * long_side);
-      cv::Mat canvas = cv::Mat::zeros(s, s, CV_8UC3);
-      paste_sprite(canvas, tmp_mask, out.table, black, {centre.x + off, centre.y + off},
+      cv::Mat canvas = cv::Mat::zeros(s, s, CV_8UC3), unused_mask = cv::Mat::zeros(s, s, CV_8UC1);
+      paste_sprite(canvas, unused_mask, out.table, footprint, {centre.x + off, centre.y + off},
                    size * 1.1f, angle);
+      cv::Mat shadow;
       cv::cvtColor(canvas, shadow, cv::COLOR_RGB2GRAY);
       const int k = 2 * std::max(1, int(0.08 * long_side)) + 1;
       cv::GaussianBlur(shadow, shadow, cv::Size(k, k), 0);

@@ -219,9 +219,8 @@ Expected<State> load_checkpoint(TorchMae& model, torch::optim::Optimizer& opt,
                                                     j.value("model", nlohmann::json()).dump() +
                                                     " differs from the requested " + want.dump());
   }
-  for (const char* k : {"seed", "batch"}) {
-    const nlohmann::json mine =
-        std::string(k) == "seed" ? nlohmann::json(cfg.seed) : nlohmann::json(cfg.batch);
+  for (const auto& [k, mine] :
+       {std::pair<const char*, nlohmann::json>{"seed", cfg.seed}, {"batch", cfg.batch}}) {
     if (j.value(k, nlohmann::json()) != mine) {
       return make_error(Status::kInvalidArgument, sp.string() + ": checkpoint " + k + " " +
                                                       j.value(k, nlohmann::json()).dump() +

@@ -20,19 +20,11 @@ runtime::Error Error(std::string msg, Status code = Status::kInvalidArgument) {
 
 cv::Mat crop_to_alpha(const cv::Mat& rgba) {
   CV_Assert(rgba.type() == CV_8UC4);
-  int x0 = rgba.cols, y0 = rgba.rows, x1 = -1, y1 = -1;
-  for (int y = 0; y < rgba.rows; ++y) {
-    const auto* p = rgba.ptr<cv::Vec4b>(y);
-    for (int x = 0; x < rgba.cols; ++x) {
-      if (p[x][3] == 0) continue;
-      x0 = std::min(x0, x);
-      x1 = std::max(x1, x);
-      y0 = std::min(y0, y);
-      y1 = std::max(y1, y);
-    }
-  }
-  if (x1 < 0) return {};
-  return rgba(cv::Rect(x0, y0, x1 - x0 + 1, y1 - y0 + 1));
+  cv::Mat alpha;
+  cv::extractChannel(rgba, alpha, 3);
+  const cv::Rect box = cv::boundingRect(alpha);  // of the nonzero pixels
+  if (box.empty()) return {};
+  return rgba(box);
 }
 
 Expected<std::vector<Sprite>> load_object_pool(const std::string& data_dir,
