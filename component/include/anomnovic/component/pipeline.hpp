@@ -50,7 +50,10 @@ struct StageTimes {
   float preprocess_ms = 0.0f;
   float mae_ms = 0.0f;
   float localize_ms = 0.0f;
-  float total_ms = 0.0f;  // the whole process() call
+  float crops_ms = 0.0f;    // crop extraction + tower preprocessing (0 without a classifier)
+  float tower_ms = 0.0f;    // the image tower over all crops as one batch (0 without one)
+  float decoder_ms = 0.0f;  // beam search over all crops' beams together (0 without one)
+  float total_ms = 0.0f;    // the whole process() call
 };
 
 struct Detections {
