@@ -4,18 +4,31 @@ find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 find_library(OPENBLAS_LIBRARY NAMES openblas REQUIRED)
 find_path(OPENBLAS_INCLUDE_DIR NAMES cblas.h PATH_SUFFIXES openblas REQUIRED)
 
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+
+# The output format every bench shares (report.hpp): statistics, machine facts, table, JSON,
+# PNG plots.
+add_library(anomnovic_bench_report STATIC stats.cpp machine.cpp report.cpp)
+target_include_directories(anomnovic_bench_report PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_include_directories(anomnovic_bench_report SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})
+target_link_libraries(anomnovic_bench_report PUBLIC anomnovic::runtime
+  nlohmann_json::nlohmann_json ${OpenCV_LIBS})
+target_compile_options(anomnovic_bench_report PRIVATE ${ANOMNOVIC_WARNINGS})
+if(ANOMNOVIC_BUILD_TESTS AND COMMAND anomnovic_add_test)
+  anomnovic_add_test(test_bench_report unit ${PROJECT_SOURCE_DIR}/tests/unit/test_bench_report.cpp)
+  target_link_libraries(test_bench_report PRIVATE anomnovic_bench_report)
+endif()
+
 add_executable(anomnovic-bench
   main.cpp
-  stats.cpp
   peak.cpp
   bench_kernels.cpp
   bench_mae.cpp
   ort_baseline.cpp
-  machine.cpp
 )
 target_include_directories(anomnovic-bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}
   ${PROJECT_SOURCE_DIR}/tests/support ${OPENBLAS_INCLUDE_DIR})
-target_link_libraries(anomnovic-bench PRIVATE anomnovic::runtime CLI11::CLI11
+target_link_libraries(anomnovic-bench PRIVATE anomnovic::runtime anomnovic_bench_report CLI11::CLI11
   nlohmann_json::nlohmann_json Eigen3::Eigen ${OPENBLAS_LIBRARY})
 target_compile_options(anomnovic-bench PRIVATE ${ANOMNOVIC_WARNINGS})
 if(ANOMNOVIC_WITH_TORCH AND TARGET anomnovic_torch_mae)
