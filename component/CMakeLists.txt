@@ -11,6 +11,7 @@ add_library(anomnovic_component STATIC
   src/localize.cpp
   src/localize_config.cpp
   src/crops.cpp
+  src/classifier.cpp
   src/detect_command.cpp
   src/preprocess.cpp
   src/pipeline.cpp
