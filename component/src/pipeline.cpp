@@ -126,12 +126,24 @@ runtime::Expected<Pipeline> Pipeline::configure(const PipelineConfig& config) {
   if (!pre)
     return runtime::make_error(pre.error().code, tag + std::string(": ") + pre.error().message);
   p.pre_.emplace(std::move(*pre));
+  if (!config.classifier_dir.empty()) {
+    ClassifierOptions co = config.classifier;
+    co.pool = p.pool_.get();
+    co.isa = p.isa_;
+    co.placement = config.placement;
+    co.max_frame_width = config.max_frame_width;
+    co.max_frame_height = config.max_frame_height;
+    auto c = Classifier::configure(config.classifier_dir, co);
+    if (!c) return runtime::make_error(c.error().code, tag + std::string(": ") + c.error().message);
+    p.classifier_ = std::move(*c);
+  }
   return p;
 }
 
 Detections Pipeline::make_detections() const {
   Detections d;
   d.boxes.resize(static_cast<std::size_t>(config_.max_detections));
+  if (classifier_) d.classes.resize(static_cast<std::size_t>(config_.max_detections));
   return d;
 }
 
@@ -141,7 +153,10 @@ ProcessStatus Pipeline::process(const FrameView& frame, Detections& out) noexcep
     return std::chrono::duration<float, std::milli>(b - a).count();
   };
   out.count = 0;
-  if (out.boxes.size() < static_cast<std::size_t>(config_.max_detections)) {
+  out.classified = 0;
+  out.times = StageTimes{};
+  if (out.boxes.size() < static_cast<std::size_t>(config_.max_detections) ||
+      (classifier_ && out.classes.size() < static_cast<std::size_t>(config_.max_detections))) {
     return ProcessStatus::kSmallOutput;
   }
   const auto t0 = clock::now();
@@ -155,10 +170,26 @@ ProcessStatus Pipeline::process(const FrameView& frame, Detections& out) noexcep
   out.frame_width = frame.width;
   out.frame_height = frame.height;
   out.count = n < 0 ? 0 : n;
+  auto t4 = t3;
+  if (classifier_) {
+    ClassifyTimes ct;
+    const int m =
+        classifier_->classify(frame, out.boxes.data(), out.count, out.classes.data(), &ct);
+    out.classified = m < 0 ? 0 : m;
+    for (int i = out.classified; i < out.count; ++i) {
+      CropClass& c = out.classes[static_cast<std::size_t>(i)];
+      c.count = 0;
+      c.top[0] = NounResult{};
+    }
+    out.times.crops_ms = ct.crops_ms;
+    out.times.tower_ms = ct.tower_ms;
+    out.times.decoder_ms = ct.decoder_ms;
+    t4 = clock::now();
+  }
   out.times.preprocess_ms = ms(t0, t1);
   out.times.mae_ms = ms(t1, t2);
   out.times.localize_ms = ms(t2, t3);
-  out.times.total_ms = ms(t0, t3);
+  out.times.total_ms = ms(t0, t4);
   return ProcessStatus::kOk;
 }
 

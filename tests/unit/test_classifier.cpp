@@ -18,6 +18,9 @@
 
 #include "alloc_counter.hpp"
 #include "anomnovic/component/classifier.hpp"
+#include "anomnovic/component/pipeline.hpp"
+#include "random_mae.hpp"
+#include "test_frames.hpp"
 #include "tiny_classifier.hpp"
 
 namespace anomnovic {
@@ -337,6 +340,93 @@ TEST_F(ClassifierTest, ConfigureErrorsNameTheFileAndField) {
   o.pool = nullptr;
   expect_error(m, o, {"pool"});
   expect_error(dir_ + "/nomodel", options(2), {dir_ + "/nomodel", "not a directory"});
+}
+
+TEST_F(ClassifierTest, PipelineFillsNounsAndStageTimesWithoutAllocating) {
+  ASSERT_TRUE(testing::write_random_mae(testing::tiny_mae_config(), dir_ + "/mae", 5));
+  component::PipelineConfig pc;
+  pc.model_dir = dir_ + "/mae";
+  pc.max_detections = 8;
+  pc.max_frame_width = 320;
+  pc.max_frame_height = 240;
+  testing::loose_localize(pc.localize);
+  pc.localize.anomaly_threshold = 0.5f;  // 6 boxes on this frame with this random MAE
+  pc.localize.recon_threshold = 0.5f;
+  const int w = 200, h = 150;
+  const std::vector<std::uint8_t> px = test_frame(w, h);
+  const component::FrameView f{w, h, component::PixelFormat::kRgb8, static_cast<std::size_t>(w) * 3,
+                               px.data()};
+
+  // Without a classifier: class-agnostic, no classes, zero classifier times.
+  auto plain = component::Pipeline::configure(pc);
+  ASSERT_TRUE(plain) << plain.error().message;
+  EXPECT_EQ(plain->classifier(), nullptr);
+  component::Detections d0 = plain->make_detections();
+  EXPECT_TRUE(d0.classes.empty());
+  ASSERT_EQ(plain->process(f, d0), component::ProcessStatus::kOk);
+  ASSERT_GT(d0.count, 2) << "thresholds give too few boxes on the random MAE: the test is void";
+  EXPECT_EQ(d0.classified, 0);
+  EXPECT_EQ(d0.times.tower_ms, 0.0f);
+  EXPECT_EQ(d0.times.decoder_ms, 0.0f);
+
+  pc.classifier_dir = dir_ + "/model";
+  pc.classifier.max_crops = 2;  // fewer than the boxes: the rest stay unclassified
+  pc.classifier.top_k = 3;
+  auto p = component::Pipeline::configure(pc);
+  ASSERT_TRUE(p) << p.error().message;
+  ASSERT_NE(p->classifier(), nullptr);
+  component::Detections d = p->make_detections();
+  ASSERT_EQ(d.classes.size(), 8u);
+  ASSERT_EQ(p->process(f, d), component::ProcessStatus::kOk);
+  ASSERT_EQ(d.count, d0.count);
+  for (int i = 0; i < d.count; ++i) {
+    const Box &x = d.boxes[i], &y = d0.boxes[i];
+    EXPECT_TRUE(x.x == y.x && x.y == y.y && x.w == y.w && x.h == y.h && x.score == y.score)
+        << "box " << i;
+  }
+  EXPECT_EQ(d.classified, 2);
+  EXPECT_GT(d.times.crops_ms, 0.0f);
+  EXPECT_GT(d.times.tower_ms, 0.0f);
+  EXPECT_GT(d.times.decoder_ms, 0.0f);
+  EXPECT_GE(d.times.total_ms, d.times.mae_ms + d.times.tower_ms + d.times.decoder_ms);
+
+  // The same boxes through a separately configured Classifier give the same nouns and scores.
+  ClassifierOptions o = options(2);
+  o.top_k = 3;
+  o.isa = p->isa();
+  auto c = Classifier::configure(dir_ + "/model", o);
+  ASSERT_TRUE(c) << c.error().message;
+  std::vector<CropClass> ref(2);
+  ASSERT_EQ((*c)->classify(f, d.boxes.data(), d.count, ref.data()), 2);
+  for (int i = 0; i < 2; ++i) {
+    ASSERT_GT(d.classes[i].count, 0);
+    expect_same(ref[i], d.classes[i], "pipeline box " + std::to_string(i));
+  }
+  for (int i = 2; i < d.count; ++i) {
+    EXPECT_EQ(d.classes[i].count, 0) << i;
+    EXPECT_STREQ(d.classes[i].best().noun, "") << i;
+  }
+
+  // No allocation per frame, with the classifier.
+  const std::vector<std::uint8_t> other = testing::blob_frame_rgb(w, h, 8);
+  {
+    testing::AllocCounter counter;
+    for (int i = 0; i < 10; ++i) {
+      ASSERT_EQ(
+          p->process(i % 2 ? f
+                           : component::FrameView{w, h, component::PixelFormat::kRgb8,
+                                                  static_cast<std::size_t>(w) * 3, other.data()},
+                     d),
+          component::ProcessStatus::kOk);
+    }
+    EXPECT_EQ(counter.allocations(), 0u);
+  }
+  // A bad classifier directory is a configure error naming it.
+  pc.classifier_dir = dir_ + "/mae";
+  auto bad = component::Pipeline::configure(pc);
+  ASSERT_FALSE(bad);
+  EXPECT_NE(bad.error().message.find(dir_ + "/mae/tower"), std::string::npos)
+      << bad.error().message;
 }
 
 }  // namespace

@@ -1,5 +1,6 @@
-// pipeline.hpp: the frame pipeline as a library, no DDS needed (class-agnostic for now):
-// frame -> squash preprocess -> MAE -> localization -> boxes in frame pixels, timed per stage.
+// pipeline.hpp: the frame pipeline as a library, no DDS needed: frame -> squash preprocess ->
+// MAE -> localization -> boxes in frame pixels -> (optional) NOVIC crop classifier -> a noun per
+// box, timed per stage.
 //
 //   PipelineConfig cfg;
 //   cfg.model_dir = "models/workspace-mae-s";
@@ -13,6 +14,12 @@
 // pipeline's worker pool; the calling thread is worker 0. One process() at a time.
 // Preprocessing is SquashPreprocessor (preprocess.hpp), the same code `anomnovic detect` runs
 // through to_normalized_chw, so a frame gives the boxes detect gives for the same pixels.
+//
+// Classifier (PipelineConfig::classifier_dir set; classifier.hpp): the first
+// min(count, classifier.max_crops) boxes (the best-scoring ones) are cropped from the
+// full-resolution frame and classified in one tower batch and one beam search; their results
+// are Detections::classes[i], Detections::classified says how many. Without a classifier,
+// classes is empty and detections are class-agnostic ("object").
 #pragma once
 
 #include <cstdint>
@@ -22,6 +29,7 @@
 #include <string_view>
 #include <vector>
 
+#include "anomnovic/component/classifier.hpp"
 #include "anomnovic/component/localize.hpp"
 #include "anomnovic/component/preprocess.hpp"
 #include "anomnovic/runtime/mae.hpp"
@@ -41,6 +49,11 @@ struct PipelineConfig {
   std::vector<int> cpus;   // empty: no pinning; else one CPU per worker
   bool pin_caller = true;  // with cpus: pin the thread calling configure() to cpus[0]
   runtime::Placement placement = runtime::Placement::kDynamic;
+  // Optional NOVIC crop classifier: a classifier model directory (docs/novic.md); empty: none.
+  std::string classifier_dir;
+  // Its settings (max_crops, beam, mode, temperature, top_k, classes, crop geometry).
+  // configure() overrides pool, isa, placement and the frame maximum with the pipeline's own.
+  ClassifierOptions classifier;
 };
 
 // A frame in memory (see ImageView in preprocess.hpp): rgb8 / bgr8 / mono8, `step` bytes a row.
@@ -61,13 +74,19 @@ struct Detections {
   int frame_height = 0;
   int count = 0;           // valid entries of boxes
   std::vector<Box> boxes;  // size max_detections (make_detections()); best score first
+  // With a classifier: size max_detections; classes[i] belongs to boxes[i] for i < classified
+  // (= min(count, classifier max_crops)); entries [classified, count) have count 0. The box's
+  // own score stays the anomaly score; the class score is classes[i].best().score / .prob.
+  // Without a classifier: empty, classified 0.
+  std::vector<CropClass> classes;
+  int classified = 0;
   StageTimes times;
 };
 
 enum class ProcessStatus : std::uint8_t {
   kOk = 0,
   kBadFrame = 1,     // empty, above the configured maximum, or step < width * channels
-  kSmallOutput = 2,  // out.boxes holds fewer than max_detections entries
+  kSmallOutput = 2,  // out.boxes (or, with a classifier, out.classes) < max_detections entries
 };
 const char* to_string(ProcessStatus s) noexcept;
 
@@ -99,7 +118,8 @@ class Pipeline {
   Pipeline& operator=(Pipeline&&) noexcept = default;
   ~Pipeline() = default;
 
-  // An output buffer with room for max_detections boxes (allocates; call at configure time).
+  // An output buffer with room for max_detections boxes (and their classes with a classifier;
+  // allocates; call at configure time).
   Detections make_detections() const;
 
   ProcessStatus process(const FrameView& frame, Detections& out) noexcept;
@@ -110,6 +130,8 @@ class Pipeline {
   const PipelineConfig& config() const noexcept { return config_; }
   kernels::Isa isa() const noexcept { return isa_; }
   int threads() const noexcept { return pool_->size(); }
+  // Null without a classifier.
+  const Classifier* classifier() const noexcept { return classifier_.get(); }
 
  private:
   Pipeline() = default;
@@ -119,6 +141,7 @@ class Pipeline {
   std::unique_ptr<runtime::MaeModel> model_;
   std::optional<Localizer> localizer_;
   std::optional<SquashPreprocessor> pre_;
+  std::unique_ptr<Classifier> classifier_;
 };
 
 }  // namespace anomnovic::component
