@@ -15,6 +15,7 @@ add_library(anomnovic_component STATIC
   src/detect_command.cpp
   src/preprocess.cpp
   src/pipeline.cpp
+  src/latency_budget.cpp
 )
 add_library(anomnovic::component ALIAS anomnovic_component)
 target_include_directories(anomnovic_component PUBLIC

@@ -79,6 +79,9 @@ target_link_libraries(test_pipeline PRIVATE anomnovic::component anomnovic_alloc
   ${OpenCV_LIBS})
 target_include_directories(test_pipeline SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
 # cmake --install + find_package(anomnovic): examples/embed built against a temporary prefix.
+# The component's latency budget (windowed p99) on synthetic samples.
+anomnovic_add_test(test_latency_budget unit unit/test_latency_budget.cpp)
+target_link_libraries(test_latency_budget PRIVATE anomnovic::component anomnovic_alloc_counter)
 anomnovic_add_test(test_install unit unit/test_install.cpp)
 target_link_libraries(test_install PRIVATE nlohmann_json::nlohmann_json)
 target_compile_definitions(test_install PRIVATE ANOMNOVIC_CMAKE_COMMAND="${CMAKE_COMMAND}"
@@ -191,6 +194,9 @@ if(ANOMNOVIC_WITH_DDS)
   target_compile_definitions(test_dds_play_video PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>"
     ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data")
   add_dependencies(test_dds_play_video anomnovic anomnovic-train)  # play --workspace runs it
+  # health.latency_budget_ms: DEGRADED (health, diagnostics) with a tiny budget, OK with a huge one.
+  anomnovic_add_test(test_dds_budget dds dds/test_budget.cpp)
+  target_link_libraries(test_dds_budget PRIVATE anomnovic_component_dds)
   # CycloneDDS interop (only where Cyclone DDS and idlc are installed: idl/cyclone/).
   if(TARGET anomnovic_idl_cyclone)
     enable_language(C)

@@ -23,9 +23,11 @@
 #include <fastdds/dds/topic/TypeSupport.hpp>
 #include <filesystem>
 #include <mutex>
+#include <optional>
 #include <thread>
 #include <vector>
 
+#include "anomnovic/component/latency_budget.hpp"
 #include "anomnovic/idl/ros_names.hpp"
 #include "anomnovic/qos/qos.hpp"
 #include "diagnostic_msgs/msg/DiagnosticArrayPubSubTypes.h"
@@ -254,6 +256,11 @@ struct DetectorNode::Impl : public dds::DataReaderListener {
   std::array<std::atomic<float>, kRing> e2e_ms{}, mae_ms{};
   std::atomic<std::uint64_t> ring_n{0};
   std::atomic<std::uint8_t> health{static_cast<std::uint8_t>(HealthState::kStale)};
+  // The latency budget (health.latency_budget_ms over health.latency_window frames): fed and
+  // evaluated on the publisher thread, read by the diagnostics thread through the atomics.
+  std::optional<LatencyBudgetMonitor> budget;
+  std::atomic<bool> over_budget{false};
+  std::atomic<float> window_p99_ms{0.0f};
 
   std::thread proc_thread, pub_thread, diag_thread;
   std::mutex diag_mu;
@@ -370,6 +377,8 @@ struct DetectorNode::Impl : public dds::DataReaderListener {
       const float e2e = static_cast<float>(now_ns() - r.received_ns) * 1e-6f;
       const std::uint64_t k = ring_n.load(std::memory_order_relaxed);
       e2e_ms[k % kRing].store(e2e, std::memory_order_relaxed);
+      over_budget.store(budget->add(e2e), std::memory_order_relaxed);
+      window_p99_ms.store(budget->window_p99_ms(), std::memory_order_relaxed);
       mae_ms[k % kRing].store(r.dets.times.mae_ms, std::memory_order_relaxed);
       ring_n.store(k + 1, std::memory_order_release);
       res_tail.store(t + 1, std::memory_order_release);
@@ -418,19 +427,35 @@ struct DetectorNode::Impl : public dds::DataReaderListener {
       prev = c;
       const std::int64_t last = last_frame_ns.load();
       HealthState h = HealthState::kOk;
+      std::string why;  // what made it DEGRADED
       if (last == 0 || static_cast<double>(now_ns() - last) * 1e-9 > cfg.stale_after_s) {
         h = HealthState::kStale;
-      } else if (got > 0 && static_cast<double>(lost) / static_cast<double>(got) >
-                                cfg.degraded_loss_fraction) {
-        h = HealthState::kDegraded;
+      } else {
+        char buf[160];
+        if (got > 0 &&
+            static_cast<double>(lost) / static_cast<double>(got) > cfg.degraded_loss_fraction) {
+          h = HealthState::kDegraded;
+          std::snprintf(buf, sizeof(buf), "%llu of %llu frames dropped or rejected",
+                        static_cast<unsigned long long>(lost),
+                        static_cast<unsigned long long>(got));
+          why = buf;
+        }
+        if (over_budget.load(std::memory_order_relaxed)) {
+          h = HealthState::kDegraded;
+          std::snprintf(buf, sizeof(buf),
+                        "latency p99 %.3f ms > budget %g ms over the last %d frames",
+                        static_cast<double>(window_p99_ms.load(std::memory_order_relaxed)),
+                        cfg.latency_budget_ms, budget->window());
+          why += (why.empty() ? "" : "; ") + std::string(buf);
+        }
       }
       health.store(static_cast<std::uint8_t>(h));
-      publish_diagnostics(msg, c, h);
+      publish_diagnostics(msg, c, h, why);
     }
   }
 
   void publish_diagnostics(diagnostic_msgs::msg::DiagnosticArray& msg, const NodeCounters& c,
-                           HealthState h) {
+                           HealthState h, const std::string& why) {
     const auto wall = std::chrono::system_clock::now().time_since_epoch();
     const auto ns = std::chrono::duration_cast<std::chrono::nanoseconds>(wall).count();
     msg.header().stamp().sec(static_cast<std::int32_t>(ns / 1000000000));
@@ -439,7 +464,7 @@ struct DetectorNode::Impl : public dds::DataReaderListener {
     diagnostic_msgs::msg::DiagnosticStatus st;
     st.level(h == HealthState::kOk ? 0 : (h == HealthState::kDegraded ? 1 : 3));
     st.name("anomnovic: detector");
-    st.message(to_string(h));
+    st.message(why.empty() ? std::string(to_string(h)) : std::string(to_string(h)) + ": " + why);
     st.hardware_id("");
     auto kv = [&st](const std::string& k, const std::string& v) {
       diagnostic_msgs::msg::KeyValue e;
@@ -461,6 +486,13 @@ struct DetectorNode::Impl : public dds::DataReaderListener {
     kv("latency_p50_ms", buf);
     std::snprintf(buf, sizeof(buf), "%.3f", static_cast<double>(l.p99_ms));
     kv("latency_p99_ms", buf);
+    std::snprintf(buf, sizeof(buf), "%g", cfg.latency_budget_ms);
+    kv("latency_budget_ms", buf);  // 0: off
+    kv("latency_window", std::to_string(cfg.latency_window));
+    std::snprintf(buf, sizeof(buf), "%.3f",
+                  static_cast<double>(window_p99_ms.load(std::memory_order_relaxed)));
+    kv("latency_window_p99_ms", buf);
+    kv("over_budget", over_budget.load(std::memory_order_relaxed) ? "true" : "false");
     kv("state", to_string(h));
     msg.status().clear();
     msg.status().push_back(std::move(st));
@@ -528,10 +560,23 @@ runtime::Expected<std::unique_ptr<DetectorNode>> DetectorNode::configure(const N
                                      std::to_string(c.pipeline.cpus[0]));
     }
   }
+  if (!(c.latency_budget_ms >= 0.0) || !(c.latency_budget_ms <= 3600e3)) {
+    return runtime::make_error(Status::kInvalidArgument,
+                               "health.latency_budget_ms: expected a number in [0, 3600000] (0: "
+                               "off), got " +
+                                   std::to_string(c.latency_budget_ms));
+  }
+  if (c.latency_window < 1 || c.latency_window > LatencyBudgetMonitor::kMaxWindow) {
+    return runtime::make_error(Status::kInvalidArgument,
+                               "health.latency_window: expected an integer in [1, " +
+                                   std::to_string(LatencyBudgetMonitor::kMaxWindow) + "], got " +
+                                   std::to_string(c.latency_window));
+  }
   auto pipeline = Pipeline::configure(c.pipeline);
   if (!pipeline) return pipeline.error();
   impl->pipeline.emplace(std::move(*pipeline));
   impl->dets = impl->pipeline->make_detections();
+  impl->budget.emplace(c.latency_budget_ms, c.latency_window);
   for (auto& r : impl->results) r.dets = impl->pipeline->make_detections();
   const std::size_t frame_bytes = std::min<std::size_t>(
       idl::kMaxImageBytes,
@@ -657,6 +702,9 @@ runtime::Result DetectorNode::activate() {
   m.proc_stop.store(false);
   m.res_head.store(0);
   m.res_tail.store(0);
+  m.budget->reset();
+  m.over_budget.store(false);
+  m.window_p99_ms.store(0.0f);
   m.pub_thread = std::thread([&m] { m.publish_loop(); });
   m.proc_thread = std::thread([&m] { m.process_loop(); });
   m.diag_thread = std::thread([&m] { m.diagnostics_loop(); });

@@ -8,6 +8,7 @@
 #include <set>
 #include <sstream>
 
+#include "anomnovic/component/latency_budget.hpp"
 #include "anomnovic/component/localize_config.hpp"
 #include "anomnovic/idl/ros_names.hpp"
 
@@ -287,6 +288,8 @@ runtime::Expected<NodeConfig> parse_node_config(const std::string& yaml_text,
     r.get_double("stale_after_s", &c.stale_after_s, 0.0, 3600.0, true);
     r.get_double("degraded_loss_fraction", &c.degraded_loss_fraction, 0.0, 1.0, false);
     r.get_double("diagnostics_period_s", &c.diagnostics_period_s, 0.01, 3600.0, false);
+    r.get_double("latency_budget_ms", &c.latency_budget_ms, 0.0, 3600e3, false);
+    r.get_int("latency_window", &c.latency_window, 1, LatencyBudgetMonitor::kMaxWindow);
     r.finish();
   }
   top.finish();

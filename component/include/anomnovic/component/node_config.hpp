@@ -32,6 +32,11 @@ struct NodeConfig {
   double stale_after_s = 2.0;
   double degraded_loss_fraction = 0.5;
   double diagnostics_period_s = 1.0;
+  // Latency budget: DEGRADED while the p99 of the receive->published latency of the last
+  // latency_window processed frames exceeds latency_budget_ms (0: off); OK again once it is back
+  // within (latency_budget.hpp has the exact rule).
+  double latency_budget_ms = 0.0;
+  int latency_window = 100;
   PipelineConfig pipeline;  // model dir, localize thresholds, max detections, CPUs, threads
   // DDS Security (builtin PKI-DH authentication, Access-Permissions, AES-GCM-GMAC crypto) added
   // to the participant profile's QoS. Off when every field is empty; otherwise every field but
