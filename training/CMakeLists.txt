@@ -26,6 +26,13 @@ if(ANOMNOVIC_WITH_TORCH)
   target_link_libraries(anomnovic_torch_mae PUBLIC anomnovic::runtime ${TORCH_LIBRARIES}
     PRIVATE nlohmann_json::nlohmann_json)
   target_compile_options(anomnovic_torch_mae PRIVATE ${ANOMNOVIC_WARNINGS})
+  # libtorch CLIP image towers (open_clip and timm SigLIP): the tower golden tests' reference
+  # and the bench's libtorch baseline.
+  add_library(anomnovic_torch_clip STATIC src/torch_clip.cpp)
+  target_include_directories(anomnovic_torch_clip PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+  target_link_libraries(anomnovic_torch_clip PUBLIC anomnovic::runtime ${TORCH_LIBRARIES}
+    PRIVATE nlohmann_json::nlohmann_json)
+  target_compile_options(anomnovic_torch_clip PRIVATE ${ANOMNOVIC_WARNINGS})
   # The training loop, loss and schedules (`anomnovic-train mae`).
   add_library(anomnovic_mae_train STATIC src/mae_train.cpp src/mae_command.cpp)
   target_link_libraries(anomnovic_mae_train PUBLIC anomnovic_torch_mae anomnovic_workspace

@@ -1,10 +1,15 @@
-// clip_tower.cpp: the open_clip VisionTransformer graph. Node order per forward (batch B,
+// clip_tower.cpp: the open_clip VisionTransformer graph and the timm SigLIP variant. Node order
+// per forward (batch B,
 // T = grid^2 + 1 tokens, W = width, F = embed_dim):
 //   patchify -> conv1 GEMM (no bias, + positional_embedding[1:]) into h rows 1..T-1 -> class
 //   row (class_embedding + positional_embedding[0]) -> ln_pre h -> x
 //   blocks: ln_1 -> in_proj GEMM -> attention -> out_proj GEMM (+x) -> ln_2 -> c_fc GEMM (act)
 //           -> c_proj GEMM (+x)
 //   ln_post x -> h (all tokens) -> per-item GEMM on row 0 with proj (x @ proj) -> L2 normalise
+// timm MAP (kTimmMap, T = grid^2): patchify -> patch_embed GEMM (bias, + pos_embed) into x ->
+//   the same blocks -> norm x -> h -> attn_pool.kv GEMM on all tokens -> latent attention (the
+//   query q(latent) is precomputed at build) -> proj, norm, fc1 (GELU), fc2 (+ proj output) on
+//   one row per item -> L2 normalise
 // The token GEMMs run on all B*T rows at once (A packed once per GEMM); attention tiles are
 // (item, head, query block) with one query block for T <= 256.
 #include "anomnovic/runtime/clip_tower.hpp"
@@ -69,29 +74,102 @@ struct BlockOffsets {
   std::size_t ln1_w, ln1_b, qkv_w, qkv_b, out_w, out_b, ln2_w, ln2_b, fc_w, fc_b, proj_w, proj_b;
 };
 
-std::string block_prefix(int i) {
+// The per-block tensor names of the two layouts, in BlockOffsets order (weight, bias pairs).
+struct BlockNames {
+  const char* ln1;
+  const char* qkv_w;
+  const char* qkv_b;
+  const char* out;
+  const char* ln2;
+  const char* fc;
+  const char* proj;
+};
+constexpr BlockNames kOpenClipBlock{
+    "ln_1",     "attn.in_proj_weight", "attn.in_proj_bias", "attn.out_proj", "ln_2",
+    "mlp.c_fc", "mlp.c_proj"};
+constexpr BlockNames kTimmBlock{"norm1", "attn.qkv.weight", "attn.qkv.bias", "attn.proj",
+                                "norm2", "mlp.fc1",         "mlp.fc2"};
+
+const char* const kTimmPrefix = "visual.trunk.";
+
+std::string block_prefix(const ClipTowerConfig& c, int i) {
+  if (c.arch == ClipTowerArch::kTimmMap)
+    return std::string(kTimmPrefix) + "blocks." + std::to_string(i) + ".";
   return "visual.transformer.resblocks." + std::to_string(i) + ".";
 }
 
-BlockOffsets plan_block(vit::ParamLayout& L, const std::string& pre, int d, int mlp) {
+const BlockNames& block_names(const ClipTowerConfig& c) {
+  return c.arch == ClipTowerArch::kTimmMap ? kTimmBlock : kOpenClipBlock;
+}
+
+BlockOffsets plan_block(vit::ParamLayout& L, const std::string& pre, const BlockNames& nm, int d,
+                        int mlp) {
+  auto n = [&](const char* base, const char* leaf) { return pre + base + leaf; };
   BlockOffsets b{};
-  b.ln1_w = L.copy(pre + "ln_1.weight", {d});
-  b.ln1_b = L.copy(pre + "ln_1.bias", {d});
-  b.qkv_w = L.linear(pre + "attn.in_proj_weight", {3 * d, d}, 3 * d, d);
-  b.qkv_b = L.copy(pre + "attn.in_proj_bias", {3 * d});
-  b.out_w = L.linear(pre + "attn.out_proj.weight", {d, d}, d, d);
-  b.out_b = L.copy(pre + "attn.out_proj.bias", {d});
-  b.ln2_w = L.copy(pre + "ln_2.weight", {d});
-  b.ln2_b = L.copy(pre + "ln_2.bias", {d});
-  b.fc_w = L.linear(pre + "mlp.c_fc.weight", {mlp, d}, mlp, d);
-  b.fc_b = L.copy(pre + "mlp.c_fc.bias", {mlp});
-  b.proj_w = L.linear(pre + "mlp.c_proj.weight", {d, mlp}, d, mlp);
-  b.proj_b = L.copy(pre + "mlp.c_proj.bias", {d});
+  b.ln1_w = L.copy(n(nm.ln1, ".weight"), {d});
+  b.ln1_b = L.copy(n(nm.ln1, ".bias"), {d});
+  b.qkv_w = L.linear(pre + nm.qkv_w, {3 * d, d}, 3 * d, d);
+  b.qkv_b = L.copy(pre + nm.qkv_b, {3 * d});
+  b.out_w = L.linear(n(nm.out, ".weight"), {d, d}, d, d);
+  b.out_b = L.copy(n(nm.out, ".bias"), {d});
+  b.ln2_w = L.copy(n(nm.ln2, ".weight"), {d});
+  b.ln2_b = L.copy(n(nm.ln2, ".bias"), {d});
+  b.fc_w = L.linear(n(nm.fc, ".weight"), {mlp, d}, mlp, d);
+  b.fc_b = L.copy(n(nm.fc, ".bias"), {mlp});
+  b.proj_w = L.linear(n(nm.proj, ".weight"), {d, mlp}, d, mlp);
+  b.proj_b = L.copy(n(nm.proj, ".bias"), {d});
   return b;
 }
 
-// One open_clip ResidualAttentionBlock: x += out_proj(attn(ln_1(x)));
-// x += c_proj(act(c_fc(ln_2(x)))).
+// attn_pool's cross-attention of one constant latent query (q already projected, [W], heads
+// contiguous) over the item's tokens: kv rows [T][2W] = k | v (timm's reshape(B, N, 2, heads,
+// head_dim)). out[item][W]. Softmax in double. Tiles: (item, head).
+struct LatentAttentionNode {
+  static const NodeOps kOps;
+  const float* q = nullptr;
+  const float* kv = nullptr;
+  float* out = nullptr;
+  int tokens = 0;
+  int heads = 0;
+  int head_dim = 0;
+  double scale = 1.0;
+};
+constexpr int kLatentMaxTokens = 4096;
+constexpr int kLatentMaxHeadDim = 512;
+int latent_tiles(const void* vctx, int batch) noexcept {
+  return batch * static_cast<const LatentAttentionNode*>(vctx)->heads;
+}
+void latent_tile(void* vctx, int tile, int, int) noexcept {
+  const auto& c = *static_cast<const LatentAttentionNode*>(vctx);
+  const int item = tile / c.heads, head = tile % c.heads, hd = c.head_dim;
+  const int w = c.heads * hd;
+  const float* q = c.q + static_cast<std::size_t>(head) * hd;
+  const float* kv = c.kv + static_cast<std::size_t>(item) * c.tokens * 2 * w;
+  double scores[kLatentMaxTokens];
+  double mx = -INFINITY;
+  for (int t = 0; t < c.tokens; ++t) {
+    const float* k = kv + static_cast<std::size_t>(t) * 2 * w + static_cast<std::size_t>(head) * hd;
+    double dot = 0.0;
+    for (int i = 0; i < hd; ++i) dot += static_cast<double>(q[i]) * k[i];
+    scores[t] = dot * c.scale;
+    mx = std::max(mx, scores[t]);
+  }
+  double acc[kLatentMaxHeadDim] = {};
+  double sum = 0.0;
+  for (int t = 0; t < c.tokens; ++t) {
+    const double p = std::exp(scores[t] - mx);
+    sum += p;
+    const float* v =
+        kv + static_cast<std::size_t>(t) * 2 * w + w + static_cast<std::size_t>(head) * hd;
+    for (int i = 0; i < hd; ++i) acc[i] += p * v[i];
+  }
+  float* o = c.out + static_cast<std::size_t>(item) * w + static_cast<std::size_t>(head) * hd;
+  for (int i = 0; i < hd; ++i) o[i] = static_cast<float>(acc[i] / sum);
+}
+const NodeOps LatentAttentionNode::kOps = {latent_tiles, latent_tile};
+
+// One pre-norm block (open_clip ResidualAttentionBlock or timm Block: the same math; nodes are
+// named the open_clip way): x += out_proj(attn(ln_1(x))); x += c_proj(act(c_fc(ln_2(x)))).
 void add_block(vit::GraphBuilder& b, const std::string& name, const BlockOffsets& o, float* params,
                const vit::Work& wk, int d, int heads, int mlp, int q_block, Activation act) {
   auto P = [&](std::size_t off) { return params + off / sizeof(float); };
@@ -127,10 +205,11 @@ Expected<ClipTowerConfig> parse_clip_tower_config(const std::string& path) {
   const nlohmann::json& j = *root;
   json_config::Reader r(j, path);
   ClipTowerConfig c;
-  r.reject_unknown("vision_cfg",
-                   {"image_size", "patch_size", "width", "layers", "head_width", "mlp_ratio",
-                    "ls_init_value", "patch_dropout", "attentional_pool", "pool_type",
-                    "final_ln_after_pool", "no_ln_pre", "output_tokens", "timm_model_name"});
+  r.reject_unknown(
+      "vision_cfg",
+      {"image_size", "patch_size", "width", "layers", "head_width", "mlp_ratio", "ls_init_value",
+       "patch_dropout", "attentional_pool", "pool_type", "final_ln_after_pool", "no_ln_pre",
+       "output_tokens", "timm_model_name", "timm_pool", "timm_proj", "timm_model_pretrained"});
   c.image_size = r.get_int("vision_cfg.image_size", 1, 4096);
   c.patch_size = r.get_int("vision_cfg.patch_size", 1, 256);
   c.width = r.get_int("vision_cfg.width", 1, 16384);
@@ -144,9 +223,40 @@ Expected<ClipTowerConfig> parse_clip_tower_config(const std::string& path) {
   if (r.ok() && v.contains("ls_init_value") && !v.at("ls_init_value").is_null())
     r.fail("vision_cfg.ls_init_value",
            "LayerScale is not supported: expected null, got " + v.at("ls_init_value").dump());
-  if (r.ok() && v.contains("timm_model_name") && !v.at("timm_model_name").is_null())
-    r.fail("vision_cfg.timm_model_name",
-           "timm towers are not supported: expected null, got " + v.at("timm_model_name").dump());
+  // A timm trunk: only the SigLIP layout (MAP head, no projection) is supported.
+  if (r.ok() && v.contains("timm_model_name") && !v.at("timm_model_name").is_null()) {
+    (void)r.get_string("vision_cfg.timm_model_name");
+    c.arch = ClipTowerArch::kTimmMap;
+    c.layer_norm_eps = 1e-6;
+    c.input_mean = {0.5f, 0.5f, 0.5f};
+    c.input_std = {0.5f, 0.5f, 0.5f};
+    const char* need[][2] = {{"timm_pool", "map"}, {"timm_proj", "none"}};
+    for (const auto& kv : need) {
+      const std::string field = std::string("vision_cfg.") + kv[0];
+      if (!r.ok()) break;
+      if (!v.contains(kv[0])) {
+        r.fail(field, std::string("required with timm_model_name: expected \"") + kv[1] + "\"");
+        break;
+      }
+      const std::string got = r.get_string(field);
+      if (r.ok() && got != kv[1])
+        r.fail(field, std::string("only \"") + kv[1] + "\" is supported, got \"" + got + "\"");
+    }
+    (void)optional_bool(r, v, "timm_model_pretrained", "vision_cfg.timm_model_pretrained", false);
+    for (const char* key : {"attentional_pool", "final_ln_after_pool", "no_ln_pre", "pool_type"}) {
+      if (r.ok() && v.contains(key))
+        r.fail(std::string("vision_cfg.") + key,
+               "an open_clip VisionTransformer option; not allowed with timm_model_name");
+    }
+    if (r.ok() && j.contains("quick_gelu") &&
+        optional_bool(r, j, "quick_gelu", "quick_gelu", false))
+      r.fail("quick_gelu", "timm towers use exact GELU: expected false, got true");
+  } else {
+    for (const char* key : {"timm_pool", "timm_proj", "timm_model_pretrained"}) {
+      if (r.ok() && v.contains(key))
+        r.fail(std::string("vision_cfg.") + key, "only allowed with a timm_model_name");
+    }
+  }
   for (const char* key : {"attentional_pool", "final_ln_after_pool", "no_ln_pre"}) {
     const std::string field = std::string("vision_cfg.") + key;
     if (r.ok() && optional_bool(r, v, key, field, false))
@@ -158,8 +268,10 @@ Expected<ClipTowerConfig> parse_clip_tower_config(const std::string& path) {
     const nlohmann::json& o = obj.empty() ? j : v;
     if (o.contains("pool_type")) {
       const std::string pool = r.get_string(obj + "pool_type");
-      if (r.ok() && pool != "tok")
-        r.fail(obj + "pool_type", "only \"tok\" is supported, got \"" + pool + "\"");
+      const char* want = c.arch == ClipTowerArch::kTimmMap ? "map" : "tok";
+      if (r.ok() && pool != want)
+        r.fail(obj + "pool_type",
+               std::string("expected \"") + want + "\" for this tower, got \"" + pool + "\"");
     }
   }
   c.quick_gelu = optional_bool(r, j, "quick_gelu", "quick_gelu", false);
@@ -184,6 +296,9 @@ Expected<ClipTowerConfig> parse_clip_tower_config(const std::string& path) {
                                         std::to_string(c.head_width));
   } else if (c.width * c.mlp_ratio != std::floor(c.width * c.mlp_ratio)) {
     r.fail("vision_cfg.mlp_ratio", "width * mlp_ratio must be an integer");
+  } else if (c.arch == ClipTowerArch::kTimmMap && c.embed_dim != c.width) {
+    r.fail("embed_dim", "a timm MAP tower has no projection: expected the width " +
+                            std::to_string(c.width) + ", got " + std::to_string(c.embed_dim));
   }
   // Derived fields, when present, must agree with what the config implies.
   auto check_derived = [&](const char* key, int expected) {
@@ -208,30 +323,57 @@ Expected<ClipTowerConfig> parse_clip_tower_config(const std::string& path) {
 
 std::vector<TensorSpec> clip_tower_tensor_specs(const ClipTowerConfig& c) {
   const int d = c.width, T = c.tokens(), p = c.patch_size, mlp = c.mlp_width();
+  const bool timm = c.arch == ClipTowerArch::kTimmMap;
+  const std::string tp = kTimmPrefix;
   std::vector<TensorSpec> s;
-  s.push_back({"visual.class_embedding", {d}});
-  s.push_back({"visual.positional_embedding", {T, d}});
-  s.push_back({"visual.proj", {d, c.embed_dim}});
-  s.push_back({"visual.conv1.weight", {d, 3, p, p}});
-  s.push_back({"visual.ln_pre.weight", {d}});
-  s.push_back({"visual.ln_pre.bias", {d}});
-  for (int i = 0; i < c.layers; ++i) {
-    const std::string pre = block_prefix(i);
-    s.push_back({pre + "ln_1.weight", {d}});
-    s.push_back({pre + "ln_1.bias", {d}});
-    s.push_back({pre + "attn.in_proj_weight", {3 * d, d}});
-    s.push_back({pre + "attn.in_proj_bias", {3 * d}});
-    s.push_back({pre + "attn.out_proj.weight", {d, d}});
-    s.push_back({pre + "attn.out_proj.bias", {d}});
-    s.push_back({pre + "ln_2.weight", {d}});
-    s.push_back({pre + "ln_2.bias", {d}});
-    s.push_back({pre + "mlp.c_fc.weight", {mlp, d}});
-    s.push_back({pre + "mlp.c_fc.bias", {mlp}});
-    s.push_back({pre + "mlp.c_proj.weight", {d, mlp}});
-    s.push_back({pre + "mlp.c_proj.bias", {d}});
+  if (timm) {
+    s.push_back({tp + "pos_embed", {1, T, d}});
+    s.push_back({tp + "patch_embed.proj.weight", {d, 3, p, p}});
+    s.push_back({tp + "patch_embed.proj.bias", {d}});
+  } else {
+    s.push_back({"visual.class_embedding", {d}});
+    s.push_back({"visual.positional_embedding", {T, d}});
+    s.push_back({"visual.proj", {d, c.embed_dim}});
+    s.push_back({"visual.conv1.weight", {d, 3, p, p}});
+    s.push_back({"visual.ln_pre.weight", {d}});
+    s.push_back({"visual.ln_pre.bias", {d}});
   }
-  s.push_back({"visual.ln_post.weight", {d}});
-  s.push_back({"visual.ln_post.bias", {d}});
+  const BlockNames& nm = block_names(c);
+  for (int i = 0; i < c.layers; ++i) {
+    const std::string pre = block_prefix(c, i);
+    auto wb = [&](const char* base, std::vector<std::int64_t> w, std::int64_t b) {
+      s.push_back({pre + base + ".weight", std::move(w)});
+      s.push_back({pre + base + ".bias", {b}});
+    };
+    wb(nm.ln1, {d}, d);
+    s.push_back({pre + nm.qkv_w, {3 * d, d}});
+    s.push_back({pre + nm.qkv_b, {3 * d}});
+    wb(nm.out, {d, d}, d);
+    wb(nm.ln2, {d}, d);
+    wb(nm.fc, {mlp, d}, mlp);
+    wb(nm.proj, {d, mlp}, d);
+  }
+  if (timm) {
+    const std::string ap = tp + "attn_pool.";
+    s.push_back({tp + "norm.weight", {d}});
+    s.push_back({tp + "norm.bias", {d}});
+    s.push_back({ap + "latent", {1, 1, d}});
+    s.push_back({ap + "q.weight", {d, d}});
+    s.push_back({ap + "q.bias", {d}});
+    s.push_back({ap + "kv.weight", {2 * d, d}});
+    s.push_back({ap + "kv.bias", {2 * d}});
+    s.push_back({ap + "proj.weight", {d, d}});
+    s.push_back({ap + "proj.bias", {d}});
+    s.push_back({ap + "norm.weight", {d}});
+    s.push_back({ap + "norm.bias", {d}});
+    s.push_back({ap + "mlp.fc1.weight", {mlp, d}});
+    s.push_back({ap + "mlp.fc1.bias", {mlp}});
+    s.push_back({ap + "mlp.fc2.weight", {d, mlp}});
+    s.push_back({ap + "mlp.fc2.bias", {d}});
+  } else {
+    s.push_back({"visual.ln_post.weight", {d}});
+    s.push_back({"visual.ln_post.bias", {d}});
+  }
   return s;
 }
 
@@ -260,6 +402,14 @@ Expected<std::unique_ptr<ClipTower>> ClipTower::build(const ClipTowerConfig& c,
     return make_error(Status::kInvalidArgument, "CLIP tower: max_batch must be in [1, 256], got " +
                                                     std::to_string(options.max_batch));
   }
+  const bool timm = c.arch == ClipTowerArch::kTimmMap;
+  if (timm && (c.tokens() > kLatentMaxTokens || c.head_width > kLatentMaxHeadDim)) {
+    return make_error(Status::kUnsupported,
+                      "CLIP tower: the MAP head supports at most " +
+                          std::to_string(kLatentMaxTokens) + " tokens and head_width " +
+                          std::to_string(kLatentMaxHeadDim) + ", got " +
+                          std::to_string(c.tokens()) + " and " + std::to_string(c.head_width));
+  }
   const std::vector<TensorSpec> specs = clip_tower_tensor_specs(c);
   if (auto r = check_tensors(st, specs); !r) return r.error();
 
@@ -268,20 +418,54 @@ Expected<std::unique_ptr<ClipTower>> ClipTower::build(const ClipTowerConfig& c,
   const int G = c.grid(), NP = G * G, B = options.max_batch, mlp = c.mlp_width();
   const int patch_k = 3 * p * p;
   const Activation act = c.quick_gelu ? Activation::kQuickGelu : Activation::kGelu;
+  const std::string tp = kTimmPrefix, ap = tp + "attn_pool.";
 
   // ---- parameters ----------------------------------------------------------------------
   vit::ParamLayout L(t);
-  const std::size_t o_cls = L.copy("visual.class_embedding", {d});
-  const std::size_t o_pos = L.copy("visual.positional_embedding", {T, d});
-  const std::size_t o_conv = L.linear("visual.conv1.weight", {d, 3, p, p}, d, patch_k);
-  const std::size_t o_pre_w = L.copy("visual.ln_pre.weight", {d});
-  const std::size_t o_pre_b = L.copy("visual.ln_pre.bias", {d});
+  std::size_t o_cls = 0, o_pos = 0, o_conv = 0, o_conv_b = 0, o_pre_w = 0, o_pre_b = 0;
+  if (timm) {
+    o_pos = L.copy(tp + "pos_embed", {1, T, d});
+    o_conv = L.linear(tp + "patch_embed.proj.weight", {d, 3, p, p}, d, patch_k);
+    o_conv_b = L.copy(tp + "patch_embed.proj.bias", {d});
+  } else {
+    o_cls = L.copy("visual.class_embedding", {d});
+    o_pos = L.copy("visual.positional_embedding", {T, d});
+    o_conv = L.linear("visual.conv1.weight", {d, 3, p, p}, d, patch_k);
+    o_pre_w = L.copy("visual.ln_pre.weight", {d});
+    o_pre_b = L.copy("visual.ln_pre.bias", {d});
+  }
   std::vector<BlockOffsets> blocks;
-  for (int i = 0; i < c.layers; ++i) blocks.push_back(plan_block(L, block_prefix(i), d, mlp));
-  const std::size_t o_post_w = L.copy("visual.ln_post.weight", {d});
-  const std::size_t o_post_b = L.copy("visual.ln_post.bias", {d});
-  const std::size_t o_proj = L.matmul_nn("visual.proj", d, F);
-  const std::size_t o_cls_row = L.extra(static_cast<std::size_t>(d));
+  for (int i = 0; i < c.layers; ++i)
+    blocks.push_back(plan_block(L, block_prefix(c, i), block_names(c), d, mlp));
+  // open_clip: ln_post, proj, the class row. timm: norm and the attn_pool head, whose query
+  // q(latent) does not depend on the input and is computed here once.
+  std::size_t o_post_w = 0, o_post_b = 0, o_proj = 0, o_cls_row = 0;
+  std::size_t o_lat = 0, o_q_w = 0, o_q_b = 0, o_kv_w = 0, o_kv_b = 0, o_ap_w = 0, o_ap_b = 0,
+              o_apn_w = 0, o_apn_b = 0, o_fc1_w = 0, o_fc1_b = 0, o_fc2_w = 0, o_fc2_b = 0,
+              o_q_lat = 0;
+  if (timm) {
+    o_post_w = L.copy(tp + "norm.weight", {d});
+    o_post_b = L.copy(tp + "norm.bias", {d});
+    o_lat = L.copy(ap + "latent", {1, 1, d});
+    o_q_w = L.copy(ap + "q.weight", {d, d});
+    o_q_b = L.copy(ap + "q.bias", {d});
+    o_kv_w = L.linear(ap + "kv.weight", {2 * d, d}, 2 * d, d);
+    o_kv_b = L.copy(ap + "kv.bias", {2 * d});
+    o_ap_w = L.linear(ap + "proj.weight", {d, d}, d, d);
+    o_ap_b = L.copy(ap + "proj.bias", {d});
+    o_apn_w = L.copy(ap + "norm.weight", {d});
+    o_apn_b = L.copy(ap + "norm.bias", {d});
+    o_fc1_w = L.linear(ap + "mlp.fc1.weight", {mlp, d}, mlp, d);
+    o_fc1_b = L.copy(ap + "mlp.fc1.bias", {mlp});
+    o_fc2_w = L.linear(ap + "mlp.fc2.weight", {d, mlp}, d, mlp);
+    o_fc2_b = L.copy(ap + "mlp.fc2.bias", {d});
+    o_q_lat = L.extra(static_cast<std::size_t>(d));
+  } else {
+    o_post_w = L.copy("visual.ln_post.weight", {d});
+    o_post_b = L.copy("visual.ln_post.bias", {d});
+    o_proj = L.matmul_nn("visual.proj", d, F);
+    o_cls_row = L.extra(static_cast<std::size_t>(d));
+  }
 
   std::unique_ptr<ClipTower> m(new ClipTower());
   m->config_ = c;
@@ -290,7 +474,19 @@ Expected<std::unique_ptr<ClipTower>> ClipTower::build(const ClipTowerConfig& c,
   float* params = m->params_.as<float>();
   if (auto r = vit::load_params(L, st, t, params); !r) return r.error();
   auto P_ = [&](std::size_t off) { return params + off / sizeof(float); };
-  for (int i = 0; i < d; ++i) P_(o_cls_row)[i] = P_(o_cls)[i] + P_(o_pos)[i];
+  if (timm) {
+    // q = latent @ q.weight^T + q.bias (sum in double).
+    const float* w = P_(o_q_w);
+    const float* lat = P_(o_lat);
+    for (int i = 0; i < d; ++i) {
+      double acc = P_(o_q_b)[i];
+      for (int k = 0; k < d; ++k)
+        acc += static_cast<double>(w[static_cast<std::size_t>(i) * d + k]) * lat[k];
+      P_(o_q_lat)[i] = static_cast<float>(acc);
+    }
+  } else {
+    for (int i = 0; i < d; ++i) P_(o_cls_row)[i] = P_(o_cls)[i] + P_(o_pos)[i];
+  }
 
   // ---- activations -----------------------------------------------------------------------
   const int q_blocks = (T + 255) / 256;
@@ -313,6 +509,11 @@ Expected<std::unique_ptr<ClipTower>> ClipTower::build(const ClipTowerConfig& c,
   const std::size_t a_mlp = plan.add<float>(BT * mlp);
   const std::size_t a_pooled = plan.add<float>(static_cast<std::size_t>(B) * F);
   const std::size_t a_out = plan.add<float>(static_cast<std::size_t>(B) * F);
+  std::size_t a_pool_o = 0, a_pool_n = 0;
+  if (timm) {  // attn_pool's proj output and its norm, [B][W]
+    a_pool_o = plan.add<float>(static_cast<std::size_t>(B) * d);
+    a_pool_n = plan.add<float>(static_cast<std::size_t>(B) * d);
+  }
   const std::size_t a_scratch = plan.add<float>(scratch_stride * pool.size());
   std::size_t packed_a_floats = 0;
   for (int k : {d, mlp}) {
@@ -359,31 +560,68 @@ Expected<std::unique_ptr<ClipTower>> ClipTower::build(const ClipTowerConfig& c,
   pf->tile_rows = std::max(1, NP / 7);
   g.add_node("patchify", std::move(pf));
 
-  // conv1 (no bias) -> h rows 1..T-1 of each item, + positional_embedding[1:]
-  b.item_gemm("conv1", NP, d, patch_k, A.at<float>(a_patch), patch_k, std::ptrdiff_t{NP} * patch_k,
-              P_(o_conv), nullptr, P_(o_pos) + d, A.at<float>(a_h) + d, d, std::ptrdiff_t{T} * d);
-  auto cls = std::make_unique<SetRowNode>();
-  cls->src = P_(o_cls_row);
-  cls->cols = d;
-  cls->dst = A.at<float>(a_h);
-  cls->item_stride = static_cast<std::ptrdiff_t>(T) * d;
-  g.add_node("class_token", std::move(cls));
-  b.layer_norm("ln_pre", A.at<float>(a_h), A.at<float>(a_x), d, P_(o_pre_w), P_(o_pre_b));
+  if (timm) {
+    // patch_embed.proj (with bias) + pos_embed -> x (no class token, no ln_pre)
+    b.item_gemm("patch_embed", NP, d, patch_k, A.at<float>(a_patch), patch_k,
+                std::ptrdiff_t{NP} * patch_k, P_(o_conv), P_(o_conv_b), P_(o_pos), A.at<float>(a_x),
+                d, std::ptrdiff_t{T} * d);
+  } else {
+    // conv1 (no bias) -> h rows 1..T-1 of each item, + positional_embedding[1:]
+    b.item_gemm("conv1", NP, d, patch_k, A.at<float>(a_patch), patch_k,
+                std::ptrdiff_t{NP} * patch_k, P_(o_conv), nullptr, P_(o_pos) + d,
+                A.at<float>(a_h) + d, d, std::ptrdiff_t{T} * d);
+    auto cls = std::make_unique<SetRowNode>();
+    cls->src = P_(o_cls_row);
+    cls->cols = d;
+    cls->dst = A.at<float>(a_h);
+    cls->item_stride = static_cast<std::ptrdiff_t>(T) * d;
+    g.add_node("class_token", std::move(cls));
+    b.layer_norm("ln_pre", A.at<float>(a_h), A.at<float>(a_x), d, P_(o_pre_w), P_(o_pre_b));
+  }
   if (options.debug_taps) tap("tap.ln_pre", m->tap_ln_pre_);
 
   vit::Work wk{A.at<float>(a_x), A.at<float>(a_h), A.at<float>(a_qkv), A.at<float>(a_attn),
                A.at<float>(a_mlp)};
   for (int i = 0; i < c.layers; ++i) {
-    add_block(b, "resblocks." + std::to_string(i), blocks[i], params, wk, d, c.heads(), mlp,
-              q_block, act);
+    add_block(b, (timm ? "blocks." : "resblocks.") + std::to_string(i), blocks[i], params, wk, d,
+              c.heads(), mlp, q_block, act);
     if (options.debug_taps) {
       tap("tap.block" + std::to_string(i), m->tap_blocks_ + m->block_tap_stride_ * i);
     }
   }
-  b.layer_norm("ln_post", A.at<float>(a_x), A.at<float>(a_h), d, P_(o_post_w), P_(o_post_b));
-  // pooled = ln_post(x)[:, 0] @ proj: one row per item, rows T*W apart.
-  b.item_gemm("proj", 1, F, d, A.at<float>(a_h), d, std::ptrdiff_t{T} * d, P_(o_proj), nullptr,
-              nullptr, m->pooled_, F, F);
+  b.layer_norm(timm ? "norm" : "ln_post", A.at<float>(a_x), A.at<float>(a_h), d, P_(o_post_w),
+               P_(o_post_b));
+  if (timm) {
+    // attn_pool: kv of all tokens (into the qkv buffer, rows 2W wide), the latent query's
+    // attention, then proj / norm / mlp on one row per item.
+    float* kv = A.at<float>(a_qkv);
+    b.gemm("attn_pool.kv", A.at<float>(a_h), d, P_(o_kv_w), P_(o_kv_b), kv, 2 * d, 2 * d, d,
+           Activation::kNone, nullptr);
+    auto la = std::make_unique<LatentAttentionNode>();
+    la->q = P_(o_q_lat);
+    la->kv = kv;
+    la->out = A.at<float>(a_attn);
+    la->tokens = T;
+    la->heads = c.heads();
+    la->head_dim = c.head_width;
+    la->scale = 1.0 / std::sqrt(static_cast<double>(c.head_width));
+    g.add_node("attn_pool.attn", std::move(la));
+    vit::GraphBuilder b1 = b;  // one row per item
+    b1.tokens = 1;
+    float* po = A.at<float>(a_pool_o);
+    float* pn = A.at<float>(a_pool_n);
+    b1.gemm("attn_pool.proj", A.at<float>(a_attn), d, P_(o_ap_w), P_(o_ap_b), po, d, d, d,
+            Activation::kNone, nullptr);
+    b1.layer_norm("attn_pool.norm", po, pn, d, P_(o_apn_w), P_(o_apn_b));
+    b1.gemm("attn_pool.mlp.fc1", pn, d, P_(o_fc1_w), P_(o_fc1_b), A.at<float>(a_mlp), mlp, mlp, d,
+            Activation::kGelu, nullptr);
+    b1.gemm("attn_pool.mlp.fc2", A.at<float>(a_mlp), mlp, P_(o_fc2_w), P_(o_fc2_b), m->pooled_, d,
+            d, mlp, Activation::kNone, po);
+  } else {
+    // pooled = ln_post(x)[:, 0] @ proj: one row per item, rows T*W apart.
+    b.item_gemm("proj", 1, F, d, A.at<float>(a_h), d, std::ptrdiff_t{T} * d, P_(o_proj), nullptr,
+                nullptr, m->pooled_, F, F);
+  }
   auto l2 = std::make_unique<L2NormalizeNode>();
   l2->x = m->pooled_;
   l2->y = m->output_;
