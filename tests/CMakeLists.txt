@@ -140,6 +140,12 @@ if(ANOMNOVIC_WITH_TORCH)
   # ClipTower (open_clip and timm SigLIP) vs the libtorch reference at real widths.
   anomnovic_add_test(test_tower_torch golden golden/test_tower_torch.cpp)
   target_link_libraries(test_tower_torch PRIVATE anomnovic_torch_clip ${TORCH_LIBRARIES})
+  anomnovic_add_test(test_tower_convert golden golden/test_tower_convert.cpp)
+  target_link_libraries(test_tower_convert PRIVATE anomnovic_torch_clip ${TORCH_LIBRARIES})
+  target_compile_definitions(test_tower_convert PRIVATE
+    ANOMNOVIC_TORCH_PYTHON="${ANOMNOVIC_TORCH_PYTHON}"
+    ANOMNOVIC_CONVERTER_PATH="${PROJECT_SOURCE_DIR}/tools/convert_tower.py"
+    ANOMNOVIC_MAKE_CHECKPOINTS="${PROJECT_SOURCE_DIR}/tests/support/make_tower_checkpoints.py")
   anomnovic_add_test(test_mae_convert golden golden/test_mae_convert.cpp)
   target_link_libraries(test_mae_convert PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})
   target_compile_definitions(test_mae_convert PRIVATE
