@@ -72,7 +72,8 @@ anomnovic_add_test(test_detect unit unit/test_detect.cpp)
 target_link_libraries(test_detect PRIVATE anomnovic::component ${OpenCV_LIBS}
   nlohmann_json::nlohmann_json)
 target_include_directories(test_detect SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
-target_compile_definitions(test_detect PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+target_compile_definitions(test_detect PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>"
+  ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures")
 add_dependencies(test_detect anomnovic)
 anomnovic_add_test(test_pipeline unit unit/test_pipeline.cpp)
 target_link_libraries(test_pipeline PRIVATE anomnovic::component anomnovic_alloc_counter

@@ -16,6 +16,7 @@
 #include <set>
 #include <system_error>
 
+#include "anomnovic/component/classifier.hpp"
 #include "anomnovic/component/coco_eval.hpp"
 #include "anomnovic/component/localize_config.hpp"
 
@@ -107,9 +108,9 @@ cv::Mat map_to_panel(const cv::Mat& map, int pw, int ph) {
   return out;
 }
 
-std::string score_label(float score) {
-  char buf[32];
-  std::snprintf(buf, sizeof(buf), "object %.2f", static_cast<double>(score));
+std::string score_label(const char* noun, float score) {
+  char buf[kNounBytes + 32];
+  std::snprintf(buf, sizeof(buf), "%s %.2f", noun, static_cast<double>(score));
   return buf;
 }
 
@@ -125,7 +126,7 @@ std::string detect_images_list_path(const std::string& out) {
 
 RgbImage render_detect_viz(const RgbImage& image, const float* mae_out,
                            const runtime::MaeConfig& config, const Localizer& loc, const Box* boxes,
-                           int n_boxes) {
+                           int n_boxes, const char* const* labels) {
   const int s = loc.map_size();
   const int pw = kVizPanelWidth;
   const int ph = std::max(
@@ -199,7 +200,9 @@ RgbImage render_detect_viz(const RgbImage& image, const float* mae_out,
     const cv::Point p1(static_cast<int>(std::ceil((b.x + b.w) * fx)) - 1,
                        static_cast<int>(std::ceil((b.y + b.h) * fy)) - 1);
     cv::rectangle(merged, p0, p1, color, 2);
-    const std::string label = score_label(b.score);
+    const char* noun =
+        labels != nullptr && labels[i] != nullptr && labels[i][0] != '\0' ? labels[i] : "object";
+    const std::string label = score_label(noun, b.score);
     int baseline = 0;
     const cv::Size ts = cv::getTextSize(label, cv::FONT_HERSHEY_SIMPLEX, 0.4, 1, &baseline);
     const int ty = std::max(p0.y, ts.height + 4);
@@ -221,11 +224,17 @@ RgbImage render_detect_viz(const RgbImage& image, const float* mae_out,
 
 int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
   const char* tag = "anomnovic detect";
-  if (!a.classifier.empty() || !a.classes.empty()) {
-    std::fprintf(err,
-                 "%s: --classifier / --classes: not available yet (the classifier stage is not "
-                 "implemented; detect is class-agnostic for now)\n",
-                 tag);
+  if (!a.classes.empty() && a.classifier.empty()) {
+    std::fprintf(err, "%s: --classes needs --classifier DIR\n", tag);
+    return 2;
+  }
+  ClassifierMode mode = ClassifierMode::kPlain;
+  if (!parse_classifier_mode(a.mode, &mode)) {
+    std::fprintf(err, "%s: --mode: expected p, r or greedy, got '%s'\n", tag, a.mode.c_str());
+    return 2;
+  }
+  if (a.beam < 1) {
+    std::fprintf(err, "%s: --beam: expected >= 1, got %d\n", tag, a.beam);
     return 2;
   }
   if (a.image.empty() == a.images_dir.empty()) {
@@ -307,7 +316,43 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
     }
   }
 
-  std::vector<CocoDetection> dets;
+  // The classifier, (re)configured for the largest frame seen so far (offline: allocation is
+  // fine here, classify() itself does not allocate).
+  ClassifierOptions co;
+  co.beam = a.beam;
+  co.mode = mode;
+  co.pool = rt->pool.get();
+  co.isa = rt->isa;
+  co.placement = rt->placement;
+  co.max_crops = 8;
+  if (!a.classes.empty()) {
+    auto list = load_class_list(a.classes);
+    if (!list) {
+      std::fprintf(err, "%s: --classes %s\n", tag, list.error().message.c_str());
+      return 1;
+    }
+    co.classes = std::move(*list);
+  }
+  std::unique_ptr<Classifier> classifier;
+  auto ensure_classifier = [&](int w, int h) -> bool {
+    if (classifier && w <= co.max_frame_width && h <= co.max_frame_height) return true;
+    co.max_frame_width = std::max(w, classifier ? co.max_frame_width : 1920);
+    co.max_frame_height = std::max(h, classifier ? co.max_frame_height : 1440);
+    classifier.reset();
+    auto c = Classifier::configure(a.classifier, co);
+    if (!c) {
+      std::fprintf(err, "%s: --classifier %s\n", tag, c.error().message.c_str());
+      return false;
+    }
+    classifier = std::move(*c);
+    return true;
+  };
+  if (!a.classifier.empty() && !ensure_classifier(1, 1)) return 1;
+  std::vector<CropClass> classes(static_cast<std::size_t>(a.max_detections));
+  std::vector<const char*> labels(static_cast<std::size_t>(a.max_detections), nullptr);
+
+  nlohmann::json dets = nlohmann::json::array();
+  std::size_t n_dets = 0;
   nlohmann::json images = nlohmann::json::array();
   nlohmann::json failed = nlohmann::json::array();
   std::vector<Box> boxes(static_cast<std::size_t>(a.max_detections));
@@ -331,15 +376,41 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
         loc->run((*model)->output(), (*model)->input(), image->width, image->height, boxes.data());
     images.push_back(
         {{"id", id}, {"file_name", name}, {"width", image->width}, {"height", image->height}});
+    if (classifier && n > 0) {
+      if (!ensure_classifier(image->width, image->height)) return 1;
+      const ImageView view{image->width, image->height, PixelFormat::kRgb8,
+                           static_cast<std::size_t>(image->width) * 3, image->pixels.data()};
+      for (int off = 0; off < n; off += classifier->max_crops()) {
+        const int m = std::min(classifier->max_crops(), n - off);
+        if (classifier->classify(view, boxes.data() + off, m, classes.data() + off) != m) {
+          std::fprintf(err, "%s: %s: classifier failed\n", tag, path.c_str());
+          return 1;
+        }
+      }
+    }
     for (int i = 0; i < n; ++i) {
       const Box& b = boxes[static_cast<std::size_t>(i)];
-      CocoDetection d;
-      d.image_id = id;
-      d.category_id = 1;
-      d.bbox = {b.x, b.y, b.w, b.h};
-      d.score = b.score;
-      d.noun = "object";
-      dets.push_back(d);
+      nlohmann::json d{{"image_id", id},
+                       {"bbox",
+                        {static_cast<double>(b.x), static_cast<double>(b.y),
+                         static_cast<double>(b.w), static_cast<double>(b.h)}},
+                       {"score", static_cast<double>(b.score)}};
+      labels[static_cast<std::size_t>(i)] = nullptr;
+      const CropClass* c = classifier ? &classes[static_cast<std::size_t>(i)] : nullptr;
+      if (c != nullptr && c->count > 0) {
+        const NounResult& best = c->best();
+        d["category_id"] = best.index + 1;
+        d["noun"] = best.noun;
+        d["class_prob"] = static_cast<double>(best.prob);
+        d["class_score"] = static_cast<double>(best.score);
+        labels[static_cast<std::size_t>(i)] = best.noun;
+      } else {
+        // Class-agnostic (no classifier), or no beam reached a guide target.
+        d["category_id"] = 1;
+        d["noun"] = "object";
+      }
+      dets.push_back(std::move(d));
+      ++n_dets;
     }
     if (!a.viz_dir.empty()) {
       std::string viz_name = fs::path(name).stem().string() + ".png";
@@ -348,7 +419,7 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
         viz_names.insert(viz_name);
       }
       const RgbImage viz =
-          render_detect_viz(*image, (*model)->output(), cfg, *loc, boxes.data(), n);
+          render_detect_viz(*image, (*model)->output(), cfg, *loc, boxes.data(), n, labels.data());
       cv::Mat rgb(viz.height, viz.width, CV_8UC3, const_cast<std::uint8_t*>(viz.pixels.data()));
       cv::Mat bgr;
       cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
@@ -362,7 +433,7 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
   // Both outputs go to temporary files first; renamed only when both are complete.
   const std::string list_path = detect_images_list_path(a.out);
   const nlohmann::json list{{"images", images}, {"failed", failed}};
-  auto tmp_dets = write_tmp(a.out, coco_detections_to_json(dets) + "\n");
+  auto tmp_dets = write_tmp(a.out, dets.dump() + "\n");
   if (!tmp_dets) {
     std::fprintf(err, "%s: %s\n", tag, tmp_dets.error().message.c_str());
     return 1;
@@ -385,7 +456,7 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
     return 1;
   }
   std::fprintf(err, "%s: %zu detections in %zu images -> %s (images list %s; isa %s, %d threads)\n",
-               tag, dets.size(), images.size(), a.out.c_str(), list_path.c_str(),
+               tag, n_dets, images.size(), a.out.c_str(), list_path.c_str(),
                kernels::to_string(rt->isa), rt->pool->size());
   if (!failed.empty()) {
     std::fprintf(err, "%zu images failed\n", failed.size());
@@ -397,7 +468,9 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
 void add_detect_command(CLI::App* app, int* exit_code) {
   auto args = std::make_shared<DetectCommandArgs>();
   CLI::App* cmd = app->add_subcommand(
-      "detect", "MAE anomaly detector: images -> class-agnostic boxes, COCO results JSON");
+      "detect",
+      "MAE anomaly detector: images -> boxes (class-agnostic, or nouns with --classifier), COCO "
+      "results JSON");
   cmd->add_option("--mae", args->mae_dir, "MAE model directory (config.json + model.safetensors)")
       ->required();
   auto* image = cmd->add_option("--image", args->image, "One input image");
@@ -412,8 +485,14 @@ void add_detect_command(CLI::App* app, int* exit_code) {
                   "directory's localize.json if present, else the built-in defaults)");
   cmd->add_option("--max-detections", args->max_detections, "Boxes per image (default 100)")
       ->check(CLI::Range(1, 100000));
-  cmd->add_option("--classifier", args->classifier, "Not available yet (rejected)");
-  cmd->add_option("--classes", args->classes, "Not available yet (rejected)");
+  cmd->add_option("--classifier", args->classifier,
+                  "NOVIC classifier model directory (decoder + tower/, docs/novic.md): a noun per "
+                  "box");
+  cmd->add_option("--classes", args->classes,
+                  "Prompted mode: class names, one per line (category_id = 1-based line index "
+                  "among the names); needs --classifier");
+  cmd->add_option("--beam", args->beam, "Classifier beam width K (default 10)");
+  cmd->add_option("--mode", args->mode, "Classifier guide mode: p (default), r or greedy");
   add_runtime_options(cmd, &args->rt);
   cmd->callback([args, exit_code] { *exit_code = run_detect_command(*args, stderr); });
 }

@@ -26,6 +26,7 @@
 #include "anomnovic/runtime/safetensors.hpp"
 #include "random_mae.hpp"
 #include "run_command.hpp"
+#include "tiny_classifier.hpp"
 
 namespace anomnovic {
 namespace {
@@ -257,14 +258,124 @@ TEST_F(DetectTest, MissingModelDirExits1AndWritesNothing) {
   EXPECT_EQ(count_entries(dir_ + "/out"), 0u);
 }
 
-TEST_F(DetectTest, ClassifierOptionsAreRejectedAsNotAvailable) {
-  for (const std::string& opt : {"--classifier " + dir_, "--classes " + dir_ + "/c.txt"}) {
+TEST_F(DetectTest, ClassesWithoutClassifierAndBadModeExit2) {
+  for (const std::string& opt :
+       {"--classes " + dir_ + "/c.txt", "--classifier " + dir_ + " --mode q",
+        "--classifier " + dir_ + " --beam 0"}) {
     const RunResult r = run_cli("detect --mae " + dir_ + "/model --image " + dir_ +
                                 "/frame.png --out " + dir_ + "/out/dets.json " + opt);
-    EXPECT_EQ(r.exit_code, 2) << r.output;
-    EXPECT_NE(r.output.find("not available yet"), std::string::npos) << r.output;
+    EXPECT_EQ(r.exit_code, 2) << opt << ": " << r.output;
     EXPECT_EQ(count_entries(dir_ + "/out"), 0u);
   }
+}
+
+// --classifier: every box gets a noun of the model's list (category_id = its index + 1) or, with
+// --classes, of the class list (category_id = its line index + 1); eval reads the output.
+TEST_F(DetectTest, ClassifierWritesNounsThatEvalMatches) {
+  const std::string fixtures = ANOMNOVIC_FIXTURES_DIR;
+  if (!fs::exists(fixtures + "/novic-decoder/config.json")) GTEST_SKIP() << "no fixtures";
+  ASSERT_TRUE(testing::write_tiny_classifier(fixtures, dir_ + "/cls", 3));
+  // A second square so that there is more than one box.
+  cv::Mat img = square_frame();
+  cv::rectangle(img, cv::Rect(48, 34, 10, 10), cv::Scalar(0, 0, 0), cv::FILLED);
+  ASSERT_TRUE(cv::imwrite(dir_ + "/frame2.png", img));
+  std::ifstream cf(dir_ + "/cls/config.json");
+  const nlohmann::json model_nouns = nlohmann::json::parse(cf).at("vocab").at("nouns");
+
+  const std::string base = "detect --mae " + dir_ + "/model --image " + dir_ +
+                           "/frame2.png --classifier " + dir_ + "/cls ";
+  RunResult r = run_cli(base + "--out " + dir_ + "/out/free.json --viz " + dir_ + "/viz");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream ff(dir_ + "/out/free.json");
+  const nlohmann::json free = nlohmann::json::parse(ff);
+  ASSERT_GE(free.size(), 1u);
+  for (const auto& d : free) {
+    const std::string noun = d.at("noun");
+    const int cat = d.at("category_id");
+    ASSERT_GE(cat, 1);
+    ASSERT_LE(cat, static_cast<int>(model_nouns.size()));
+    EXPECT_EQ(model_nouns.at(static_cast<std::size_t>(cat - 1)).get<std::string>(), noun);
+    EXPECT_GT(d.at("class_prob").get<double>(), 0.0);
+    EXPECT_LE(d.at("class_prob").get<double>(), 1.0);
+    EXPECT_LT(d.at("class_score").get<double>(), 0.0);
+  }
+  EXPECT_TRUE(fs::exists(dir_ + "/viz/frame2.png"));
+
+  // Prompted: only class-list names, category_id = 1-based index in the list.
+  const std::vector<std::string> classes = {model_nouns.at(5), model_nouns.at(50),
+                                            model_nouns.at(77)};
+  {
+    std::ofstream c(dir_ + "/classes.txt");
+    for (const auto& n : classes) c << n << "\n";
+  }
+  r = run_cli(base + "--classes " + dir_ + "/classes.txt --out " + dir_ + "/out/prompted.json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  std::ifstream pf(dir_ + "/out/prompted.json");
+  const nlohmann::json prompted = nlohmann::json::parse(pf);
+  ASSERT_EQ(prompted.size(), free.size());
+  for (const auto& d : prompted) {
+    const int cat = d.at("category_id");
+    ASSERT_GE(cat, 1);
+    ASSERT_LE(cat, 3);
+    EXPECT_EQ(classes[static_cast<std::size_t>(cat - 1)], d.at("noun").get<std::string>());
+  }
+
+  // eval: GT with the classes as categories 1..3 and the first detection's box as an object of
+  // its class: the prompted output is matched by category_id, AP50 of that class is 1.
+  const auto& d0 = prompted.at(0);
+  const int c0 = d0.at("category_id");
+  nlohmann::json gt{{"images", {{{"id", 1}, {"file_name", "frame2.png"}}}},
+                    {"categories", nlohmann::json::array()},
+                    {"annotations",
+                     {{{"id", 1}, {"image_id", 1}, {"category_id", c0}, {"bbox", d0.at("bbox")}}}}};
+  for (int k = 0; k < 3; ++k) {
+    gt["categories"].push_back({{"id", k + 1}, {"name", classes[static_cast<std::size_t>(k)]}});
+  }
+  std::ofstream(dir_ + "/gt.json") << gt.dump();
+  r = run_cli("eval --gt " + dir_ + "/gt.json --dets " + dir_ + "/out/prompted.json --json " +
+              dir_ + "/eval.json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  {
+    std::ifstream ef(dir_ + "/eval.json");
+    const nlohmann::json e = nlohmann::json::parse(ef);
+    EXPECT_DOUBLE_EQ(e.at("stats").at("AP50").get<double>(), 1.0) << e.dump();
+  }
+  // Prompt-free output: its category_id indexes the model's noun list. A GT whose category with
+  // that id has another name, and whose category named by the noun has the next id: plain eval
+  // takes the id (wrong class, AP50 < 1), --by-noun matches the noun (AP50 1).
+  const auto& f0 = free.at(0);
+  const int fc = f0.at("category_id");
+  gt["categories"] = {{{"id", fc}, {"name", "zz not a noun"}},
+                      {{"id", fc + 1}, {"name", f0.at("noun")}}};
+  gt["annotations"][0]["category_id"] = fc + 1;
+  gt["annotations"][0]["bbox"] = f0.at("bbox");
+  std::ofstream(dir_ + "/gt2.json") << gt.dump();
+  for (const bool by_noun : {false, true}) {
+    r = run_cli(std::string("eval ") + (by_noun ? "--by-noun " : "") + "--gt " + dir_ +
+                "/gt2.json --dets " + dir_ + "/out/free.json --json " + dir_ + "/eval2.json");
+    ASSERT_EQ(r.exit_code, 0) << r.output;
+    std::ifstream ef(dir_ + "/eval2.json");
+    const nlohmann::json e = nlohmann::json::parse(ef);
+    if (by_noun) {
+      EXPECT_DOUBLE_EQ(e.at("stats").at("AP50").get<double>(), 1.0) << e.dump();
+      EXPECT_NE(r.output.find("exact"), std::string::npos) << r.output;
+    } else {
+      EXPECT_LT(e.at("stats").at("AP50").get<double>(), 1.0) << e.dump();
+    }
+  }
+
+  // Bad classifier input: exit 1 naming the file, nothing written.
+  fs::remove_all(dir_ + "/out");
+  fs::create_directories(dir_ + "/out");
+  std::ofstream(dir_ + "/bad.txt") << classes[0] << "\nxylophone\n";
+  r = run_cli(base + "--classes " + dir_ + "/bad.txt --out " + dir_ + "/out/x.json");
+  EXPECT_EQ(r.exit_code, 1) << r.output;
+  EXPECT_NE(r.output.find(dir_ + "/bad.txt:2"), std::string::npos) << r.output;
+  r = run_cli("detect --mae " + dir_ + "/model --image " + dir_ + "/frame2.png --classifier " +
+              dir_ + "/model --out " + dir_ + "/out/x.json");
+  EXPECT_EQ(r.exit_code, 1) << r.output;
+  EXPECT_NE(r.output.find(dir_ + "/model/tower"), std::string::npos) << r.output;
+  EXPECT_EQ(count_entries(dir_ + "/out"), 0u);
 }
 
 TEST_F(DetectTest, ImagesListPathReplacesJsonExtension) {

@@ -1,12 +1,17 @@
 // detect_command.hpp: `anomnovic detect --mae DIR (--image FILE | --images DIR) --out dets.json
-// [--viz DIR] [--max-detections N] [--isa --threads --cpus --placement]` (class-agnostic; see
-// docs/detect.md).
+// [--classifier DIR [--classes FILE] [--beam K] [--mode p|r|greedy]] [--viz DIR]
+// [--max-detections N] [--isa --threads --cpus --placement]` (see docs/detect.md).
 //
 // Per image: read_rgb -> to_normalized_chw(image_size, config input_mean / input_std) ->
 // MaeModel::run(1) -> Localizer::run(MAE output, MAE input, frame w, h) with the default
 // LocalizeConfig (or --localize FILE / <mae>/localize.json) -> one COCO results entry per box:
 // {"image_id", "bbox": [x, y, w, h] in the original image's pixels, "score", "category_id": 1,
 // "noun": "object"} (what `anomnovic eval`'s load_coco_detections reads).
+// With --classifier DIR (classifier.hpp; all boxes of an image are classified, in batches of the
+// classifier's max_crops): "noun" is the best beam's noun, "class_prob" / "class_score" its
+// probability / log-probability, and "category_id" is the 1-based index of the noun in the
+// --classes list (prompted) or in the model's noun list (config.json vocab.nouns, prompt-free).
+// A box for which no beam reached a guide target stays {"category_id": 1, "noun": "object"}.
 //
 // Image ids: --image FILE gets id 1; --images DIR takes every regular file of DIR whose name does
 // not start with '.', sorted by name (byte order), ids 1..n over all of them (a file that fails to
@@ -22,7 +27,7 @@
 // Exit codes: 0 ok; 1 a fatal input or output error (missing / wrong model directory, unreadable
 // --image, --images DIR missing or without files, output not writable; nothing is written
 // except, for an unwritable output, the viz files already made); 2 bad runtime options or
-// arguments (--classifier / --classes: "not available yet"); 3 with --images DIR, some images
+// arguments (--classes without --classifier, bad --mode / --beam); 3 with --images DIR, some images
 // failed to decode: each is reported on `err` and listed in "failed", the others are processed
 // and written, and the last line is "N images failed". Every file is written via a temporary
 // name renamed into place, so no file is ever partially written.
@@ -50,8 +55,10 @@ struct DetectCommandArgs {
   // else LocalizeConfig{}. A bad file is a fatal error (exit 1) naming the file and key.
   std::string localize_config;
   int max_detections = 100;
-  std::string classifier;  // not available yet: rejected
-  std::string classes;     // not available yet: rejected
+  std::string classifier;  // classifier model directory; empty: class-agnostic
+  std::string classes;     // prompted class list (needs classifier)
+  int beam = 10;
+  std::string mode = "p";  // p, r or greedy
   RuntimeOptions rt;
 };
 
@@ -70,11 +77,12 @@ inline constexpr int kVizTitleHeight = 24;
 // boxes)`: row 1: input | binary anomaly mask M_a (white; table mask M_t dark grey) | mask-based
 // components' boxes on the input; row 2: reconstruction (MAE channels 0-2 de-normalised with
 // mean / std) | S_r as a JET heat map with the reconstruction components' boxes | the final boxes
-// with "object 0.87" labels. Returns interleaved RGB of size (3 * kVizPanelWidth) x
-// (2 * (panel height + kVizTitleHeight)). Offline code (allocates).
+// with "<noun> 0.87" labels (labels[i], "object" where labels or labels[i] is null or empty;
+// the number is the box's anomaly score). Returns interleaved RGB of size
+// (3 * kVizPanelWidth) x (2 * (panel height + kVizTitleHeight)). Offline code (allocates).
 RgbImage render_detect_viz(const RgbImage& image, const float* mae_out,
                            const runtime::MaeConfig& config, const Localizer& loc, const Box* boxes,
-                           int n_boxes);
+                           int n_boxes, const char* const* labels = nullptr);
 
 // Registers `anomnovic detect`; the callback sets *exit_code.
 void add_detect_command(CLI::App* app, int* exit_code);

@@ -24,6 +24,10 @@ struct EvalCommandArgs {
   bool class_agnostic = false;
   std::string wordnet;  // empty: exact-name noun matching only
   bool cci = false;     // also correct/close/incorrect noun accuracy (evaluate_cci)
+  // Ignore the category_id of detections that carry a noun (map them by noun): for
+  // `anomnovic detect --classifier` prompt-free output, whose category_id indexes the model's
+  // noun list, not the GT categories.
+  bool by_noun = false;
   std::string json_out;
   std::string plots_dir;
 };
