@@ -6,6 +6,7 @@ add_library(anomnovic_component STATIC
   src/infer_mae.cpp
   src/infer_tower.cpp
   src/infer_decoder.cpp
+  src/infer_classifier.cpp
   src/coco_eval.cpp
   src/eval_command.cpp
   src/localize.cpp

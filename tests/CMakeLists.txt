@@ -103,7 +103,9 @@ anomnovic_add_test(test_classifier unit unit/test_classifier.cpp)
 target_link_libraries(test_classifier PRIVATE anomnovic::component anomnovic_alloc_counter
   nlohmann_json::nlohmann_json)
 target_compile_definitions(test_classifier PRIVATE
-  ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures")
+  ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures"
+  ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+add_dependencies(test_classifier anomnovic)
 anomnovic_add_test(test_object_pool data unit/test_object_pool.cpp)
 target_link_libraries(test_object_pool PRIVATE anomnovic_workspace nlohmann_json::nlohmann_json)
 target_compile_definitions(test_object_pool PRIVATE

@@ -113,6 +113,7 @@ void add_infer_commands(CLI::App* app, int* exit_code) {
   mae->callback([args, exit_code] { *exit_code = infer_mae(*args); });
   add_infer_tower_command(infer, exit_code);
   add_infer_decoder_command(infer, exit_code);
+  add_infer_classifier_command(infer, exit_code);
 }
 
 std::string executable_dir() {

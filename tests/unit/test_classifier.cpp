@@ -20,6 +20,7 @@
 #include "anomnovic/component/classifier.hpp"
 #include "anomnovic/component/pipeline.hpp"
 #include "random_mae.hpp"
+#include "run_command.hpp"
 #include "test_frames.hpp"
 #include "tiny_classifier.hpp"
 
@@ -427,6 +428,84 @@ TEST_F(ClassifierTest, PipelineFillsNounsAndStageTimesWithoutAllocating) {
   ASSERT_FALSE(bad);
   EXPECT_NE(bad.error().message.find(dir_ + "/mae/tower"), std::string::npos)
       << bad.error().message;
+}
+
+// `anomnovic infer classifier` = Classifier on the whole image = `infer tower` + `infer decoder`.
+TEST_F(ClassifierTest, InferClassifierCliEqualsTowerThenDecoder) {
+  const std::string img = dir_ + "/frame.ppm";
+  {
+    std::ofstream f(img, std::ios::binary);
+    f << "P6\n" << kW << " " << kH << "\n255\n";
+    f.write(reinterpret_cast<const char*>(frame_.data()),
+            static_cast<std::streamsize>(frame_.size()));
+  }
+  const std::string cli = std::string(ANOMNOVIC_CLI_PATH) + " infer ";
+  const std::string isa = std::string(" --isa ") + kernels::to_string(kernels::best_isa());
+  const std::string m = dir_ + "/model";
+  auto json_of = [](const testing::RunResult& r) {
+    const auto b = r.output.find_first_of("[{");
+    return nlohmann::json::parse(r.output.substr(b == std::string::npos ? 0 : b));
+  };
+  testing::RunResult r = testing::run_command(cli + "classifier --model " + m + " --image " + img +
+                                              " --beam 5 --json" + isa);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json cls = json_of(r);
+  const auto& results = cls.at("results");
+  ASSERT_EQ(results.size(), 5u) << cls.dump();
+
+  // In process, the same crop settings.
+  ClassifierOptions o = options(1);
+  o.beam = 5;
+  o.top_k = 5;
+  o.crop.dilation = 1.0f;
+  o.crop.square = false;
+  o.crop.border = component::CropBorder::kClip;
+  auto c = Classifier::configure(m, o);
+  ASSERT_TRUE(c) << c.error().message;
+  const Box whole{0, 0, static_cast<float>(kW), static_cast<float>(kH), 1.0f};
+  CropClass ref;
+  ASSERT_EQ((*c)->classify(view(), &whole, 1, &ref), 1);
+  ASSERT_EQ(ref.count, 5);
+
+  r = testing::run_command(cli + "tower --model " + m + "/tower --image " + img + " --out " + dir_ +
+                           "/emb.npy" + isa);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = testing::run_command(cli + "decoder --model " + m + " --embeddings " + dir_ +
+                           "/emb.npy --beam 5 --json" + isa);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json dec = json_of(r);
+  const auto& dres = dec.at(0).at("results");
+  ASSERT_EQ(dres.size(), 5u);
+  for (int i = 0; i < 5; ++i) {
+    const auto& x = results.at(static_cast<std::size_t>(i));
+    const auto& nr = ref.top[static_cast<std::size_t>(i)];
+    EXPECT_EQ(x.at("noun").get<std::string>(), nr.noun) << i;
+    EXPECT_EQ(x.at("index").get<int>(), nr.index) << i;
+    EXPECT_EQ(static_cast<float>(x.at("prob").get<double>()), nr.prob) << i;
+    EXPECT_EQ(static_cast<float>(x.at("score").get<double>()), nr.score) << i;
+    EXPECT_EQ(dres.at(static_cast<std::size_t>(i)).at("noun").get<std::string>(), nr.noun) << i;
+    EXPECT_EQ(static_cast<float>(dres.at(static_cast<std::size_t>(i)).at("score").get<double>()),
+              nr.score)
+        << i;
+  }
+  // Prompted, and a bad mode.
+  { std::ofstream(dir_ + "/two.txt") << "bream\nbus depot\n"; }
+  r = testing::run_command(cli + "classifier --model " + m + " --image " + img + " --classes " +
+                           dir_ + "/two.txt --beam 2 --json");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json pr = json_of(r);
+  EXPECT_TRUE(pr.at("prompted").get<bool>());
+  ASSERT_EQ(pr.at("results").size(), 2u);
+  for (const auto& x : pr.at("results")) {
+    const std::string n = x.at("noun");
+    EXPECT_TRUE(n == "bream" || n == "bus depot") << n;
+  }
+  r = testing::run_command(cli + "classifier --model " + m + " --image " + img + " --mode x");
+  EXPECT_EQ(r.exit_code, 1) << r.output;
+  EXPECT_NE(r.output.find("--mode"), std::string::npos) << r.output;
+  r = testing::run_command(cli + "classifier --model " + m + "/tower --image " + img);
+  EXPECT_EQ(r.exit_code, 1) << r.output;
+  EXPECT_NE(r.output.find(m + "/tower"), std::string::npos) << r.output;
 }
 
 }  // namespace

@@ -37,6 +37,8 @@ void add_infer_commands(CLI::App* app, int* exit_code);
 void add_infer_tower_command(CLI::App* infer, int* exit_code);
 // `anomnovic infer decoder` (NOVIC token decoder on embeddings, infer_decoder.cpp): under `infer`.
 void add_infer_decoder_command(CLI::App* infer, int* exit_code);
+// `anomnovic infer classifier` (whole image -> top nouns, infer_classifier.cpp): under `infer`.
+void add_infer_classifier_command(CLI::App* infer, int* exit_code);
 
 // `anomnovic eval` (COCO bbox AP, see eval_command.hpp): registers the subcommand.
 void add_eval_command(CLI::App* app, int* exit_code);
