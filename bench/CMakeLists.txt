@@ -35,6 +35,11 @@ if(ANOMNOVIC_WITH_TORCH AND TARGET anomnovic_torch_mae)
   target_compile_definitions(anomnovic-bench PRIVATE ANOMNOVIC_BENCH_WITH_TORCH=1)
   target_link_libraries(anomnovic-bench PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})
 endif()
+# bench tower (bench_tower.hpp): CLIP towers and the NOVIC decoder per crop, libtorch towers.
+target_sources(anomnovic-bench PRIVATE bench_tower.cpp)
+if(ANOMNOVIC_WITH_TORCH AND TARGET anomnovic_torch_clip)
+  target_link_libraries(anomnovic-bench PRIVATE anomnovic_torch_clip)
+endif()
 # ONNX Runtime baseline of `bench mae` (docs/onnxruntime.md): compiled only with the C API
 # headers (tools/fetch-onnxruntime.sh puts them in third_party/onnxruntime/include, the default);
 # the library itself is dlopen()ed at run time, so nothing links against it.

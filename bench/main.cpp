@@ -4,6 +4,7 @@
 
 #include "bench_kernels.hpp"
 #include "bench_mae.hpp"
+#include "bench_tower.hpp"
 
 int main(int argc, char** argv) {
   if (argc < 2 || std::strcmp(argv[1], "--help") == 0 || std::strcmp(argv[1], "-h") == 0) {
@@ -11,10 +12,14 @@ int main(int argc, char** argv) {
         "usage: anomnovic bench <kernels|mae> [options]   (--help after a name lists them)\n"
         "  kernels  GEMM GFLOP/s at the MAE's shapes vs the measured FMA peak, OpenBLAS, Eigen\n"
         "  mae      MAE forward latency (min/p50/p99) vs libtorch on the same weights\n");
+    std::printf("  tower    CLIP towers / NOVIC decoder per crop vs libtorch, same weights\n");
     return argc < 2 ? 2 : 0;
   }
   if (std::strcmp(argv[1], "kernels") == 0) return bench_kernels_main(argc - 1, argv + 1);
   if (std::strcmp(argv[1], "mae") == 0) return anomnovic::bench::bench_mae_main(argc - 1, argv + 1);
+  if (std::strcmp(argv[1], "tower") == 0) {
+    return anomnovic::bench::bench_tower_main(argc - 1, argv + 1);
+  }
   std::fprintf(stderr, "anomnovic bench: unknown benchmark '%s' (expected kernels or mae)\n",
                argv[1]);
   return 2;
