@@ -127,7 +127,7 @@ foreach(py ${ANOMNOVIC_PATH_PYTHON3} /usr/bin/python3)
 endforeach()
 # tools/convert_novic_checkpoint.py on the fixture's NOVIC checkpoint (skips without such python).
 anomnovic_add_test(test_novic_convert golden golden/test_novic_convert.cpp golden/novic_golden.cpp)
-target_link_libraries(test_novic_convert PRIVATE nlohmann_json::nlohmann_json)
+target_link_libraries(test_novic_convert PRIVATE nlohmann_json::nlohmann_json anomnovic::component)
 target_compile_definitions(test_novic_convert PRIVATE
   ANOMNOVIC_TORCH_PYTHON="${ANOMNOVIC_TORCH_PYTHON}"
   ANOMNOVIC_CONVERTER_PATH="${PROJECT_SOURCE_DIR}/tools/convert_novic_checkpoint.py"

@@ -2,7 +2,8 @@
 """NOVIC checkpoint (.train / .model) -> AnomNOVIC-RT decoder-only model directory.
 
     python3 tools/convert_novic_checkpoint.py ovod_chunkNNNN_<stamp>.train --out DIR
-        --tokenizer-vocab bpe_simple_vocab_16e6.txt.gz [--ignore-cfg-key KEY ...] [--trust-pickle]
+        --tokenizer-vocab bpe_simple_vocab_16e6.txt.gz [--tower-dir TOWER] [--ignore-cfg-key KEY ...]
+        [--trust-pickle]
 
 Input: a torch.save zip archive as NOVIC's train.py writes it (models.md section 1.2): a dict with
 cfg_flat, target_config, data_config, model_state_dict, target_nouns, num_invalid_target_nouns
@@ -12,6 +13,11 @@ Output (docs/novic.md, "Decoder-only model directory"):
   DIR/model.safetensors              model_state_dict, every tensor byte for byte (F32/F16/BF16,
                                      sorted names, as the fixture's decoder.safetensors)
   DIR/bpe_simple_vocab_16e6.txt.gz   copy of --tokenizer-vocab (infer decoder --classes)
+  DIR/tower/                         with --tower-dir: a copy of an already converted image tower
+                                     directory (config.json + visual.safetensors, what
+                                     ClipTower::load reads); then DIR is a full classifier
+                                     (docs/novic.md, "Classifier model directory"). Its
+                                     config.json embed_dim must equal the decoder's embed_dim.
 
 The checkpoint holds the target nouns but not their token sequences, so the nouns are tokenized
 here with the CLIP byte-level BPE from --tokenizer-vocab (open_clip's file; the HF CLIP tokenizer
@@ -566,7 +572,30 @@ def sha256(path):
     return h.hexdigest()
 
 
+def read_tower_embed_dim(tower):
+    """--tower-dir: a directory with visual.safetensors and a config.json holding an integer
+    embed_dim, which is returned (checked before the checkpoint is loaded)."""
+    if not os.path.isdir(tower):
+        raise ConvertError(f"--tower-dir {tower}: not a directory")
+    cfg_path = os.path.join(tower, "config.json")
+    if not os.path.isfile(cfg_path):
+        raise ConvertError(f"--tower-dir {tower}: missing config.json (a converted image tower "
+                           "directory has config.json + visual.safetensors)")
+    if not os.path.isfile(os.path.join(tower, "visual.safetensors")):
+        raise ConvertError(f"--tower-dir {tower}: missing visual.safetensors")
+    try:
+        with open(cfg_path, encoding="utf-8") as f:
+            tcfg = json.load(f)
+    except (OSError, ValueError) as e:
+        raise ConvertError(f"--tower-dir {cfg_path}: cannot read as JSON: {e}") from e
+    e = tcfg.get("embed_dim") if isinstance(tcfg, dict) else None
+    if type(e) is not int:
+        raise ConvertError(f"--tower-dir {cfg_path}: embed_dim: expected an integer, got {e!r}")
+    return e
+
+
 def convert(a):
+    tower_embed_dim = read_tower_embed_dim(a.tower_dir) if a.tower_dir else None
     ckpt = load_checkpoint(a.checkpoint, a.trust_pickle)
     path = a.checkpoint
     if not isinstance(ckpt, dict):
@@ -603,6 +632,11 @@ def convert(a):
     clip_ids, compact = tokenize_vocab(nouns, tok, cmap, tc["token_length"])
 
     del model["vocab_size"]
+    if a.tower_dir and tower_embed_dim != model["embed_dim"]:
+        raise ConvertError(f"--tower-dir {os.path.join(a.tower_dir, 'config.json')}: embed_dim "
+                           f"{tower_embed_dim} differs from the decoder's embed_dim "
+                           f"{model['embed_dim']} (embed_mlp.mlp.0.weight of the checkpoint): "
+                           "the tower does not belong to this decoder")
     config = {
         "source": {
             "checkpoint": os.path.basename(path),
@@ -631,6 +665,9 @@ def convert(a):
         "files": {"safetensors": "model.safetensors",
                   "tokenizer_vocab": "bpe_simple_vocab_16e6.txt.gz"},
     }
+    if a.tower_dir:
+        config["files"]["tower"] = "tower"
+        config["source"]["tower_config_sha256"] = sha256(os.path.join(a.tower_dir, "config.json"))
 
     out = os.path.abspath(a.out)
     if os.path.exists(out) and not os.path.isdir(out):
@@ -648,11 +685,16 @@ def convert(a):
             json.dump(config, f, indent=1, ensure_ascii=False)
             f.write("\n")
         shutil.copyfile(a.tokenizer_vocab, os.path.join(tmp, "bpe_simple_vocab_16e6.txt.gz"))
+        if a.tower_dir:
+            shutil.copytree(a.tower_dir, os.path.join(tmp, "tower"))
         if not os.path.exists(out):
             os.rename(tmp, out)
         else:
             for name in os.listdir(tmp):
-                os.replace(os.path.join(tmp, name), os.path.join(out, name))
+                dst = os.path.join(out, name)
+                if os.path.isdir(dst) and not os.path.islink(dst):
+                    shutil.rmtree(dst)  # an older tower/
+                os.replace(os.path.join(tmp, name), dst)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     return config
@@ -665,6 +707,10 @@ def main(argv=None):
     p.add_argument("--tokenizer-vocab", required=True, metavar="FILE",
                    help="CLIP BPE merges file (open_clip bpe_simple_vocab_16e6.txt.gz), used to "
                         "tokenize the target nouns; copied into the directory")
+    p.add_argument("--tower-dir", metavar="DIR", default="",
+                   help="an already converted image tower directory (config.json + "
+                        "visual.safetensors; its embed_dim must equal the decoder's): copied to "
+                        "OUT/tower, making OUT a full classifier directory")
     p.add_argument("--ignore-cfg-key", action="append", default=[], metavar="KEY",
                    help="declare an unknown cfg_flat key irrelevant to the decoder (repeatable)")
     p.add_argument("--trust-pickle", action="store_true",
@@ -679,7 +725,8 @@ def main(argv=None):
     print(f"wrote {a.out}: F {m['embed_dim']}, H {m['hidden_dim']}, heads {m['num_heads']}, "
           f"layers {m['num_layers']}, FF {m['feedfwd_dim']}, P {m['mlp_seq_len']}, "
           f"V {c['target_config']['vocab_size']}, Cmax {c['target_config']['token_length']}, "
-          f"{len(c['vocab']['nouns'])} nouns", file=sys.stderr)
+          f"{len(c['vocab']['nouns'])} nouns{', tower/' if a.tower_dir else ''}",
+          file=sys.stderr)
     return 0
 
 

@@ -21,9 +21,11 @@
 #include <string>
 #include <vector>
 
+#include "anomnovic/component/classifier.hpp"
 #include "anomnovic/runtime/novic_decoder.hpp"
 #include "novic_golden.hpp"
 #include "run_command.hpp"
+#include "tiny_classifier.hpp"
 
 namespace anomnovic {
 namespace {
@@ -264,6 +266,62 @@ TEST_F(NovicConvertTest, CorruptedCheckpointsFailNamingTheKey) {
   EXPECT_EQ(bad_tok.exit_code, 1) << bad_tok.output;
   EXPECT_NE(bad_tok.output.find("--tokenizer-vocab"), std::string::npos) << bad_tok.output;
   EXPECT_FALSE(fs::exists(dir_ + "/out"));
+}
+
+// --tower-dir: the converted directory gains tower/ (a byte copy) and is a full classifier that
+// Classifier::configure loads and runs; a tower of another embed_dim or without its files is an
+// error naming the file, and nothing is written.
+TEST_F(NovicConvertTest, TowerDirMakesAFullClassifier) {
+  const std::string tower = dir_ + "/tower32";
+  ASSERT_TRUE(testing::write_random_tower(tower, 32, 4));
+  const std::string out = dir_ + "/classifier";
+  RunResult r = convert(ckpt_, out, " --tower-dir " + quote(tower));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  for (const char* f : {"/config.json", "/visual.safetensors"}) {
+    std::ifstream a(tower + f, std::ios::binary), b(out + "/tower" + f, std::ios::binary);
+    const std::string sa((std::istreambuf_iterator<char>(a)), {});
+    const std::string sb((std::istreambuf_iterator<char>(b)), {});
+    EXPECT_FALSE(sa.empty());
+    EXPECT_EQ(sa, sb) << f;
+  }
+  EXPECT_EQ(read_json(out + "/config.json").at("files").at("tower"), "tower");
+  runtime::WorkerPoolConfig pc;
+  auto pool = runtime::WorkerPool::create(pc);
+  ASSERT_TRUE(pool);
+  component::ClassifierOptions o;
+  o.pool = pool->get();
+  o.max_crops = 2;
+  o.max_frame_width = 64;
+  o.max_frame_height = 64;
+  auto c = component::Classifier::configure(out, o);
+  ASSERT_TRUE(c) << c.error().message;
+  std::vector<std::uint8_t> px(64 * 48 * 3);
+  for (std::size_t i = 0; i < px.size(); ++i) px[i] = static_cast<std::uint8_t>(i * 37 % 251);
+  const component::Box boxes[2] = {{4, 4, 20, 20, 1.0f}, {30, 10, 30, 30, 0.5f}};
+  component::CropClass res[2];
+  ASSERT_EQ(
+      (*c)->classify({64, 48, component::PixelFormat::kRgb8, 64 * 3, px.data()}, boxes, 2, res), 2);
+  for (const auto& x : res) {
+    ASSERT_EQ(x.count, 1);
+    EXPECT_EQ((*c)->target_names().at(static_cast<std::size_t>(x.best().index)), x.best().noun);
+  }
+
+  // Errors: embed_dim mismatch, missing files, not a directory.
+  const std::string wide = dir_ + "/tower48";
+  ASSERT_TRUE(testing::write_random_tower(wide, 48, 4));
+  const std::string bad_out = dir_ + "/bad";
+  r = convert(ckpt_, bad_out, " --tower-dir " + quote(wide));
+  EXPECT_EQ(r.exit_code, 1) << r.output;
+  EXPECT_NE(r.output.find(wide + "/config.json: embed_dim 48"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("embed_dim 32"), std::string::npos) << r.output;
+  fs::remove(wide + "/visual.safetensors");
+  r = convert(ckpt_, bad_out, " --tower-dir " + quote(wide));
+  EXPECT_EQ(r.exit_code, 1) << r.output;
+  EXPECT_NE(r.output.find("missing visual.safetensors"), std::string::npos) << r.output;
+  r = convert(ckpt_, bad_out, " --tower-dir " + quote(dir_ + "/nothere"));
+  EXPECT_EQ(r.exit_code, 1) << r.output;
+  EXPECT_NE(r.output.find(dir_ + "/nothere: not a directory"), std::string::npos) << r.output;
+  expect_nothing_written({"tower32", "tower48", "classifier"});
 }
 
 }  // namespace
