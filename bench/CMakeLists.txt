@@ -80,3 +80,10 @@ endif()
 # place Eigen runs) for AVX-512 so the comparison is fair; it needs an AVX-512 CPU to run.
 set_source_files_properties(bench_kernels.cpp
   PROPERTIES COMPILE_OPTIONS "-mavx512f;-mavx512bw;-mavx512dq;-mavx512vl;-mavx2;-mfma")
+# bench dds (bench_dds.hpp): the DDS component end to end over loopback DDS, with `anomnovic play`
+# as a separate process; fixed-bucket latency histogram (histogram.hpp).
+if(ANOMNOVIC_WITH_DDS)
+  target_sources(anomnovic-bench PRIVATE bench_dds.cpp histogram.cpp)
+  target_link_libraries(anomnovic-bench PRIVATE anomnovic_component_dds ${OpenCV_LIBS})
+  target_compile_definitions(anomnovic-bench PRIVATE ANOMNOVIC_BENCH_DDS=1)
+endif()

@@ -4,6 +4,9 @@
 
 #include "bench_kernels.hpp"
 #include "bench_mae.hpp"
+#ifdef ANOMNOVIC_BENCH_DDS
+#include "bench_dds.hpp"
+#endif
 #include "bench_tower.hpp"
 
 int main(int argc, char** argv) {
@@ -13,8 +16,16 @@ int main(int argc, char** argv) {
         "  kernels  GEMM GFLOP/s at the MAE's shapes vs the measured FMA peak, OpenBLAS, Eigen\n"
         "  mae      MAE forward latency (min/p50/p99) vs libtorch on the same weights\n");
     std::printf("  tower    CLIP towers / NOVIC decoder per crop vs libtorch, same weights\n");
+#ifdef ANOMNOVIC_BENCH_DDS
+    std::printf(
+        "  dds      end to end over loopback DDS with a separate play process: latency\n"
+        "           histogram, nominal and overload, with/without pinning and SCHED_FIFO\n");
+#endif
     return argc < 2 ? 2 : 0;
   }
+#ifdef ANOMNOVIC_BENCH_DDS
+  if (std::strcmp(argv[1], "dds") == 0) return anomnovic::bench::bench_dds_main(argc - 1, argv + 1);
+#endif
   if (std::strcmp(argv[1], "kernels") == 0) return bench_kernels_main(argc - 1, argv + 1);
   if (std::strcmp(argv[1], "mae") == 0) return anomnovic::bench::bench_mae_main(argc - 1, argv + 1);
   if (std::strcmp(argv[1], "tower") == 0) {

@@ -79,10 +79,15 @@ anomnovic_add_test(test_pipeline unit unit/test_pipeline.cpp)
 target_link_libraries(test_pipeline PRIVATE anomnovic::component anomnovic_alloc_counter
   ${OpenCV_LIBS})
 target_include_directories(test_pipeline SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
-# cmake --install + find_package(anomnovic): examples/embed built against a temporary prefix.
 # The component's latency budget (windowed p99) on synthetic samples.
 anomnovic_add_test(test_latency_budget unit unit/test_latency_budget.cpp)
 target_link_libraries(test_latency_budget PRIVATE anomnovic::component anomnovic_alloc_counter)
+# bench dds's fixed-bucket latency histogram (bench/histogram.cpp; no bench build needed).
+anomnovic_add_test(test_bench_histogram unit unit/test_bench_histogram.cpp
+  ${PROJECT_SOURCE_DIR}/bench/histogram.cpp)
+target_include_directories(test_bench_histogram PRIVATE ${PROJECT_SOURCE_DIR}/bench)
+target_link_libraries(test_bench_histogram PRIVATE nlohmann_json::nlohmann_json)
+# cmake --install + find_package(anomnovic): examples/embed built against a temporary prefix.
 anomnovic_add_test(test_install unit unit/test_install.cpp)
 target_link_libraries(test_install PRIVATE nlohmann_json::nlohmann_json)
 target_compile_definitions(test_install PRIVATE ANOMNOVIC_CMAKE_COMMAND="${CMAKE_COMMAND}"
@@ -209,6 +214,13 @@ if(ANOMNOVIC_WITH_DDS)
   # health.latency_budget_ms: DEGRADED (health, diagnostics) with a tiny budget, OK with a huge one.
   anomnovic_add_test(test_dds_budget dds dds/test_budget.cpp)
   target_link_libraries(test_dds_budget PRIVATE anomnovic_component_dds)
+  # anomnovic bench dds end to end (short), with a separate play process.
+  if(ANOMNOVIC_BUILD_BENCH)
+    anomnovic_add_test(test_bench_dds dds dds/test_bench_dds.cpp)
+    target_link_libraries(test_bench_dds PRIVATE nlohmann_json::nlohmann_json)
+    target_compile_definitions(test_bench_dds PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+    add_dependencies(test_bench_dds anomnovic anomnovic-bench)
+  endif()
   # CycloneDDS interop (only where Cyclone DDS and idlc are installed: idl/cyclone/).
   if(TARGET anomnovic_idl_cyclone)
     enable_language(C)
