@@ -147,7 +147,8 @@ if(ANOMNOVIC_WITH_TORCH)
   target_link_libraries(test_mae_golden PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})
   # ClipTower (open_clip and timm SigLIP) vs the libtorch reference at real widths.
   anomnovic_add_test(test_tower_torch golden golden/test_tower_torch.cpp)
-  target_link_libraries(test_tower_torch PRIVATE anomnovic_torch_clip ${TORCH_LIBRARIES})
+  target_link_libraries(test_tower_torch PRIVATE anomnovic_torch_clip anomnovic_alloc_counter
+    ${TORCH_LIBRARIES})
   anomnovic_add_test(test_tower_convert golden golden/test_tower_convert.cpp)
   target_link_libraries(test_tower_convert PRIVATE anomnovic_torch_clip ${TORCH_LIBRARIES})
   target_compile_definitions(test_tower_convert PRIVATE

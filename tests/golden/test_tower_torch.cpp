@@ -6,7 +6,8 @@
 //     mlp 5120, embed 1024, QuickGELU; a 2-layer slice, batch 1 (best ISA).
 //   - open_clip ViT-B/16: 224 px, width 768, all 12 layers, embed 512, exact GELU, batch 1.
 // Every stage is compared: the input of block 0, each block's output, the final norm, the
-// pooled vector and the L2-normalised embedding. Plus the timm config/weights errors.
+// pooled vector and the L2-normalised embedding. Plus, for the timm tower: batch == one at a
+// time bit for bit, no heap allocation in run(), and the config/weights errors.
 #include <gtest/gtest.h>
 #include <torch/torch.h>
 #include <unistd.h>
@@ -19,6 +20,7 @@
 #include <fstream>
 #include <string>
 
+#include "alloc_counter.hpp"
 #include "anomnovic/runtime/clip_tower.hpp"
 #include "anomnovic/training/torch_clip.hpp"
 
@@ -226,6 +228,39 @@ TEST_F(SiglipErrors, TheExportedDirectoryLoads) {
   EXPECT_EQ(c->tokens(), 4);
   EXPECT_DOUBLE_EQ(c->layer_norm_eps, 1e-6);
   EXPECT_FLOAT_EQ(c->input_mean[0], 0.5f);
+}
+
+// The MAP tower without taps (the production graph): 3 crops in one run equal each crop run
+// alone, bit for bit, on 2 threads, and run() makes no heap allocation.
+TEST_F(SiglipErrors, BatchEqualsOneAtATimeAndNoAllocation) {
+  runtime::WorkerPoolConfig pc;
+  pc.threads = 2;
+  auto pool = runtime::WorkerPool::create(pc);
+  ASSERT_TRUE(pool);
+  auto m = runtime::ClipTower::load(dir_, **pool, {.isa = kernels::best_isa(), .max_batch = 3});
+  ASSERT_TRUE(m) << m.error().message;
+  runtime::ClipTower& t = **m;
+  const std::size_t in = t.input_floats_per_item();
+  const int F = t.config().embed_dim;
+  std::vector<float> x(in * 3);
+  for (std::size_t i = 0; i < x.size(); ++i) x[i] = std::sin(0.37 * static_cast<double>(i));
+  std::memcpy(t.input(), x.data(), sizeof(float) * x.size());
+  {
+    anomnovic::testing::AllocCounter counter;
+    t.run(3);
+    EXPECT_EQ(counter.allocations(), 0u);
+  }
+  const std::vector<float> batched(t.output(), t.output() + 3 * F);
+  for (int i = 0; i < 3; ++i) {
+    std::memcpy(t.input(), x.data() + in * i, sizeof(float) * in);
+    anomnovic::testing::AllocCounter counter;
+    t.run(1);
+    EXPECT_EQ(counter.allocations(), 0u);
+    EXPECT_EQ(std::memcmp(t.output(), batched.data() + static_cast<std::size_t>(F) * i,
+                          sizeof(float) * F),
+              0)
+        << "item " << i;
+  }
 }
 
 TEST_F(SiglipErrors, WrongPoolIsNamed) {
