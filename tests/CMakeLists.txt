@@ -191,7 +191,8 @@ if(ANOMNOVIC_WITH_DDS)
   # The DDS component: images -> detections, bad frames, overload, no allocation, YAML config.
   anomnovic_add_test(test_dds_component dds dds/test_component.cpp)
   target_link_libraries(test_dds_component PRIVATE anomnovic_component_dds anomnovic_alloc_counter)
-  target_compile_definitions(test_dds_component PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+  target_compile_definitions(test_dds_component PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>"
+    ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures")
   add_dependencies(test_dds_component anomnovic)
   # Recovery without restarting the component: camera writer/process restart, late and
   # rejoining subscribers.

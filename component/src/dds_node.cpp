@@ -139,10 +139,20 @@ class Detection2DArrayOutType final : public OutSampleType {
     ser.serialize(static_cast<std::uint32_t>(s.dets->count));  // detections
     for (int i = 0; i < s.dets->count; ++i) {
       const Box& b = s.dets->boxes[static_cast<std::size_t>(i)];
-      header(ser, s);                                       // Detection2D.header
+      header(ser, s);  // Detection2D.header
+      // class_id: the classifier's noun and score = exp(0.14 * log-prob) * anomaly score
+      // (detection_score); else "object" and the anomaly score (class-agnostic, or a box
+      // beyond the classifier's max_crops).
+      const char* class_id = "object";
+      float score = b.score;
+      if (i < s.dets->classified && s.dets->classes[static_cast<std::size_t>(i)].count > 0) {
+        const NounResult& n = s.dets->classes[static_cast<std::size_t>(i)].best();
+        class_id = n.noun;
+        score = detection_score(n.score, b.score);
+      }
       ser.serialize(static_cast<std::uint32_t>(1));         // results: one hypothesis
-      ser.serialize("object");                              // hypothesis.class_id (class-agnostic)
-      ser.serialize(static_cast<double>(b.score));          // hypothesis.score
+      ser.serialize(class_id);                              // hypothesis.class_id
+      ser.serialize(static_cast<double>(score));            // hypothesis.score
       for (int k = 0; k < 6; ++k) ser.serialize(0.0);       // pose.position xyz, orientation xyz
       ser.serialize(1.0);                                   // orientation.w
       ser.serializeArray(kZeroCovariance, 36);              // pose.covariance
@@ -174,17 +184,25 @@ class AnomalyDetectionsOutType final : public OutSampleType {
       ser.serialize(0.0);
       ser.serialize(static_cast<double>(b.w));
       ser.serialize(static_cast<double>(b.h));
-      ser.serialize("");       // noun: no classifier yet
-      ser.serialize(0.0f);     // novic_log_prob
-      ser.serialize(b.score);  // anomaly_score
-      ser.serialize(b.score);  // score (class-agnostic: the anomaly score)
+      if (i < s.dets->classified && s.dets->classes[static_cast<std::size_t>(i)].count > 0) {
+        const NounResult& n = s.dets->classes[static_cast<std::size_t>(i)].best();
+        ser.serialize(n.noun);                             // noun
+        ser.serialize(n.score);                            // novic_log_prob
+        ser.serialize(b.score);                            // anomaly_score
+        ser.serialize(detection_score(n.score, b.score));  // score
+      } else {
+        ser.serialize("");       // noun: not classified
+        ser.serialize(0.0f);     // novic_log_prob
+        ser.serialize(b.score);  // anomaly_score
+        ser.serialize(b.score);  // score (class-agnostic: the anomaly score)
+      }
     }
     const StageTimes& t = s.dets->times;
     ser.serialize(t.preprocess_ms);
     ser.serialize(t.mae_ms);
     ser.serialize(t.localize_ms);
-    ser.serialize(0.0f);  // crops_ms: not run yet
-    ser.serialize(0.0f);  // classify_ms: not run yet
+    ser.serialize(t.crops_ms);                 // 0 without a classifier
+    ser.serialize(t.tower_ms + t.decoder_ms);  // classify_ms: tower + decoder
     ser.serialize(s.total_ms);
   }
 };
@@ -339,6 +357,8 @@ struct DetectorNode::Impl : public dds::DataReaderListener {
         r.dets.count = dets.count;
         r.dets.times = dets.times;
         std::copy_n(dets.boxes.begin(), dets.count, r.dets.boxes.begin());
+        r.dets.classified = dets.classified;
+        std::copy_n(dets.classes.begin(), dets.classified, r.dets.classes.begin());
         r.sec = sec;
         r.nanosec = nanosec;
         const auto& fid = s.img.header().frame_id();

@@ -283,6 +283,34 @@ runtime::Expected<NodeConfig> parse_node_config(const std::string& yaml_text,
       if (!loc) err = origin + ": localize: " + loc.error().message;
     }
   }
+  if (sub_map(top, "classifier", &n)) {
+    // The optional NOVIC crop classifier (docs/novic.md): nouns as class_id.
+    MapReader r(n, "classifier", origin, &err);
+    PipelineConfig& p = c.pipeline;
+    ClassifierOptions& o = p.classifier;
+    r.get("model", &p.classifier_dir, "a classifier model directory");
+    if (p.classifier_dir.empty()) r.fail("model", "missing (the classifier model directory)");
+    p.classifier_dir = resolve(p.classifier_dir, base);
+    std::string classes;
+    r.get("classes", &classes, "a class list file");
+    r.get_int("beam", &o.beam, 1, 64);
+    r.get_int("max_crops", &o.max_crops, 1, 256);
+    std::string mode = "p";
+    r.get("mode", &mode, "p, r or greedy");
+    if (!parse_classifier_mode(mode, &o.mode)) {
+      r.fail("mode", "expected p, r or greedy, got '" + mode + "'");
+    }
+    r.get_float("temperature", &o.temperature);
+    r.finish();
+    if (err.empty() && !classes.empty()) {
+      auto list = load_class_list(resolve(classes, base));
+      if (!list) {
+        err = origin + ": classifier.classes: " + list.error().message;
+      } else {
+        o.classes = std::move(*list);
+      }
+    }
+  }
   if (sub_map(top, "health", &n)) {
     MapReader r(n, "health", origin, &err);
     r.get_double("stale_after_s", &c.stale_after_s, 0.0, 3600.0, true);

@@ -41,6 +41,7 @@
 #include "run_command.hpp"
 #include "sensor_msgs/msg/ImagePubSubTypes.h"
 #include "test_frames.hpp"
+#include "tiny_classifier.hpp"
 #include "vision_msgs/msg/Detection2DArrayPubSubTypes.h"
 
 namespace {
@@ -591,6 +592,123 @@ TEST(NodeConfigYaml, EveryBadFieldIsNamed) {
         << c.yaml << " -> " << r.error().message;
     EXPECT_EQ(r.error().message.rfind("cfg.yaml", 0), 0u) << r.error().message;
   }
+}
+
+// With a classifier: each Detection2D's class_id is the noun Pipeline::process gives the box
+// (boxes beyond the classifier's max_crops stay "object"); the score stays the anomaly score.
+TEST_F(ComponentTest, ClassifierNounsAreTheClassIds) {
+  const std::string fixtures = ANOMNOVIC_FIXTURES_DIR;
+  if (!fs::exists(fixtures + "/novic-decoder/config.json")) GTEST_SKIP() << "no fixtures";
+  component::NodeConfig cfg = config(domain_id(5));
+  ASSERT_TRUE(anomnovic::testing::write_tiny_classifier(fixtures, dir_ + "/cls", 2));
+  cfg.pipeline.classifier_dir = dir_ + "/cls";
+  cfg.pipeline.classifier.max_crops = 2;
+  auto node = DetectorNode::configure(cfg);
+  ASSERT_TRUE(node) << node.error().message;
+  ASSERT_TRUE((*node)->activate());
+  Peer peer(cfg.domain_id);
+  ASSERT_TRUE(wait_until([&] { return peer.matched(); }, 10s)) << "no match";
+  sensor_msgs::msg::Image img = make_image(320, 240, 1, 1700000123, "cam");
+  auto ref = component::Pipeline::configure(cfg.pipeline);
+  ASSERT_TRUE(ref) << ref.error().message;
+  component::Detections want = ref->make_detections();
+  ASSERT_EQ(ref->process({320, 240, component::PixelFormat::kRgb8, 960, img.data().data()}, want),
+            component::ProcessStatus::kOk);
+  ASSERT_GT(want.classified, 0);
+  vision_msgs::msg::Detection2DArray got;
+  dds::SampleInfo info;
+  bool received = false;
+  for (int i = 0; i < 50 && !received; ++i) {
+    ASSERT_TRUE(peer.camera->write(&img));
+    if (!peer.detections->wait_for_unread_message(eprosima::fastrtps::Duration_t(0, 200000000))) {
+      continue;
+    }
+    while (peer.detections->take_next_sample(&got, &info) == ReturnCode_t::RETCODE_OK) {
+      if (info.valid_data) received = true;
+    }
+  }
+  ASSERT_TRUE(received) << "no Detection2DArray within 50 tries";
+  ASSERT_EQ(got.detections().size(), static_cast<std::size_t>(want.count));
+  for (int i = 0; i < want.count; ++i) {
+    const auto& h = got.detections()[static_cast<std::size_t>(i)].results().at(0).hypothesis();
+    const std::string noun = i < want.classified
+                                 ? want.classes[static_cast<std::size_t>(i)].best().noun
+                                 : std::string("object");
+    EXPECT_FALSE(noun.empty()) << i;
+    EXPECT_EQ(h.class_id(), noun) << i;
+    const float anomaly = want.boxes[static_cast<std::size_t>(i)].score;
+    const float score = i < want.classified
+                            ? component::detection_score(
+                                  want.classes[static_cast<std::size_t>(i)].best().score, anomaly)
+                            : anomaly;
+    EXPECT_EQ(h.score(), static_cast<double>(score)) << i;
+    if (i < want.classified) {
+      EXPECT_LT(score, anomaly) << i;
+    }
+  }
+  // AnomalyDetections: noun, log-prob, both scores, classifier stage times.
+  anomnovic_msgs::msg::AnomalyDetections an;
+  ASSERT_TRUE(wait_until(
+      [&] {
+        while (peer.anomalies->take_next_sample(&an, &info) == ReturnCode_t::RETCODE_OK) {
+          if (info.valid_data) return true;
+        }
+        return false;
+      },
+      5s));
+  ASSERT_EQ(an.detections().size(), static_cast<std::size_t>(want.count));
+  for (int i = 0; i < want.classified; ++i) {
+    const auto& d = an.detections()[static_cast<std::size_t>(i)];
+    const auto& n = want.classes[static_cast<std::size_t>(i)].best();
+    EXPECT_EQ(d.noun(), n.noun) << i;
+    EXPECT_EQ(d.novic_log_prob(), n.score) << i;
+    EXPECT_EQ(d.anomaly_score(), want.boxes[static_cast<std::size_t>(i)].score) << i;
+    EXPECT_EQ(d.score(), component::detection_score(n.score, d.anomaly_score())) << i;
+  }
+  for (int i = want.classified; i < want.count; ++i) {
+    EXPECT_EQ(an.detections()[static_cast<std::size_t>(i)].noun(), "") << i;
+  }
+  EXPECT_GT(an.crops_ms(), 0.0f);
+  EXPECT_GT(an.classify_ms(), 0.0f);
+}
+
+TEST(NodeConfigYaml, ClassifierSection) {
+  const fs::path dir =
+      fs::temp_directory_path() / ("anomnovic_nodecfg_cls_" + std::to_string(getpid()));
+  fs::create_directories(dir);
+  std::ofstream(dir / "classes.txt") << "cup\n\nbowl\n";
+  const std::string origin = (dir / "node.yaml").string();
+  auto c = component::parse_node_config(
+      "model: {mae: m}\nclassifier: {model: cls, classes: classes.txt, beam: 5, mode: r, "
+      "max_crops: 4, temperature: 0.5}\n",
+      origin);
+  ASSERT_TRUE(c) << c.error().message;
+  EXPECT_EQ(c->pipeline.classifier_dir, (dir / "cls").string());
+  const component::ClassifierOptions& o = c->pipeline.classifier;
+  EXPECT_EQ(o.beam, 5);
+  EXPECT_EQ(o.max_crops, 4);
+  EXPECT_EQ(o.mode, component::ClassifierMode::kRenorm);
+  EXPECT_FLOAT_EQ(o.temperature, 0.5f);
+  ASSERT_TRUE(o.classes.has_value());
+  EXPECT_EQ(o.classes->names, (std::vector<std::string>{"cup", "bowl"}));
+  EXPECT_EQ(o.classes->lines, (std::vector<int>{1, 3}));
+  // Without the section: no classifier.
+  auto plain = component::parse_node_config("model: {mae: m}\n", origin);
+  ASSERT_TRUE(plain);
+  EXPECT_TRUE(plain->pipeline.classifier_dir.empty());
+  const std::pair<const char*, const char*> bad[] = {
+      {"classifier: {classes: classes.txt}", "classifier.model: missing"},
+      {"classifier: {model: cls, mode: x}", "classifier.mode: expected p, r or greedy"},
+      {"classifier: {model: cls, beam: 0}", "classifier.beam"},
+      {"classifier: {model: cls, classes: nothere.txt}", "classifier.classes:"},
+      {"classifier: {model: cls, top: 3}", "classifier.top: unknown key"},
+  };
+  for (const auto& [yaml, part] : bad) {
+    auto r = component::parse_node_config(std::string("model: {mae: m}\n") + yaml + "\n", origin);
+    ASSERT_FALSE(r) << yaml;
+    EXPECT_NE(r.error().message.find(part), std::string::npos) << r.error().message;
+  }
+  fs::remove_all(dir);
 }
 
 // Writes `n` PNG frames (160 x 120) named f00.png ... into dir.

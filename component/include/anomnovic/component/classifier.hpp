@@ -28,6 +28,7 @@
 #pragma once
 
 #include <array>
+#include <cmath>
 #include <cstdint>
 #include <limits>
 #include <memory>
@@ -51,6 +52,14 @@ namespace anomnovic::component {
 inline constexpr int kNounBytes = 96;
 // Most nouns kept per crop (top_k <= this and <= beam).
 inline constexpr int kMaxTopNouns = 10;
+
+// AnomNOVIC §3.4 (models.md §1.7): detection score = exp(s_p * sum of the noun's token
+// log-probs) * anomaly confidence, s_p = 0.14 (NOVIC prob ^ 0.14).
+inline constexpr float kNovicScorePower = 0.14f;
+inline float detection_score(float novic_log_prob, float anomaly_score,
+                             float s_p = kNovicScorePower) noexcept {
+  return std::exp(s_p * novic_log_prob) * anomaly_score;
+}
 
 struct NounResult {
   int index = -1;  // guide target: index into the class list (prompted) or the model noun list
