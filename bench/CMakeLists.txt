@@ -25,12 +25,39 @@ add_executable(anomnovic-bench
   bench_kernels.cpp
   bench_mae.cpp
   ort_baseline.cpp
+  bench_pipeline.cpp
+  torch_baseline.cpp
+  ${PROJECT_SOURCE_DIR}/tests/support/alloc_counter.cpp  # heap calls per frame (bench pipeline)
 )
 target_include_directories(anomnovic-bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}
   ${PROJECT_SOURCE_DIR}/tests/support ${OPENBLAS_INCLUDE_DIR})
 target_link_libraries(anomnovic-bench PRIVATE anomnovic::runtime anomnovic_bench_report CLI11::CLI11
   nlohmann_json::nlohmann_json Eigen3::Eigen ${OPENBLAS_LIBRARY})
 target_compile_options(anomnovic-bench PRIVATE ${ANOMNOVIC_WARNINGS})
+find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs videoio)  # bench pipeline --video
+target_link_libraries(anomnovic-bench PRIVATE anomnovic::component ${OpenCV_LIBS})
+if(ANOMNOVIC_WITH_DDS)  # bench pipeline --config (the component's YAML), Detection2DArray CDR
+  target_link_libraries(anomnovic-bench PRIVATE anomnovic_component_dds)
+  target_compile_definitions(anomnovic-bench PRIVATE ANOMNOVIC_BENCH_WITH_DDS=1)
+endif()
+if(ANOMNOVIC_BUILD_TESTS AND COMMAND anomnovic_add_test)
+  # test_bench_pipeline: `bench pipeline` on a tiny random MAE; its JSON against the schema.
+  anomnovic_add_test(test_bench_pipeline bench-smoke
+    ${PROJECT_SOURCE_DIR}/tests/unit/test_bench_pipeline.cpp)
+  target_link_libraries(test_bench_pipeline PRIVATE anomnovic::component
+    nlohmann_json::nlohmann_json ${OpenCV_LIBS})
+  target_include_directories(test_bench_pipeline PRIVATE ${PROJECT_SOURCE_DIR}/tests/support)
+  target_include_directories(test_bench_pipeline SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
+  target_compile_definitions(test_bench_pipeline PRIVATE
+    ANOMNOVIC_BENCH_PATH="$<TARGET_FILE:anomnovic-bench>" ANOMNOVIC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  if(ANOMNOVIC_WITH_TORCH AND TARGET anomnovic_torch_mae)
+    target_compile_definitions(test_bench_pipeline PRIVATE ANOMNOVIC_BENCH_WITH_TORCH=1)
+  endif()
+  if(ANOMNOVIC_WITH_DDS)
+    target_compile_definitions(test_bench_pipeline PRIVATE ANOMNOVIC_BENCH_WITH_DDS=1)
+  endif()
+  add_dependencies(test_bench_pipeline anomnovic-bench)
+endif()
 if(ANOMNOVIC_WITH_TORCH AND TARGET anomnovic_torch_mae)
   target_compile_definitions(anomnovic-bench PRIVATE ANOMNOVIC_BENCH_WITH_TORCH=1)
   target_link_libraries(anomnovic-bench PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})

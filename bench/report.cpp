@@ -398,7 +398,7 @@ Result plot_histogram(const std::string& path, const std::vector<double>& sample
   double xh = hi;
   if (opt.budget_ms > 0) xh = std::max(xh, opt.budget_ms);
   const double xl = opt.budget_ms > 0 ? std::min(lo, opt.budget_ms) : lo;
-  ax.set_range(xl, xh, 0, *std::max_element(counts.begin(), counts.end()) * 1.1);
+  ax.set_range(xl, xh, 0, std::max(5.0, *std::max_element(counts.begin(), counts.end()) * 1.1));
   ax.draw_grid_and_ticks();
   draw_bars(ax, edges, counts);
   marker(ax, s.p50, ms_label("p50", s.p50), cv::Scalar(30, 30, 30), 0);
@@ -460,7 +460,7 @@ Result plot_histogram_buckets(const std::string& path, const std::vector<double>
     xl = std::min(xl, opt.budget_ms);
     xh = std::max(xh, opt.budget_ms);
   }
-  ax.set_range(xl, xh, 0, std::max(1.0, cmax * 1.1));
+  ax.set_range(xl, xh, 0, std::max(5.0, cmax * 1.1));  // integer count ticks
   ax.draw_grid_and_ticks();
   draw_bars(ax, e, c);
   if (overflow && last == counts.size() - 1 && counts.back() > 0) {

@@ -16,6 +16,7 @@ packages=(
   libyaml-cpp-dev   # the DDS component's YAML config (anomnovic run --config)
   cyclonedds-dev cyclonedds-tools   # CycloneDDS interop test peer: libddsc and idlc (test_dds_cyclone)
   python3-pil unzip   # tools/fetch_data.sh: WebP/JPEG/PNG conversion (/usr/bin/python3), .sh3f zips
+  python3-jsonschema   # test_bench_pipeline: bench JSON reports against bench/schema/*.schema.json
 )
 # tools/fetch_data.sh runs `npm pack`; keep an npm that is already there (e.g. from a nodejs build).
 command -v npm >/dev/null || packages+=(npm)

@@ -1,0 +1,888 @@
+// bench_pipeline.cpp: `anomnovic bench pipeline`: Pipeline::process on recorded or synthetic
+// frames, in-process, no DDS.
+//
+// Method: configure the pipeline from the component's YAML (--config) or a model directory
+// (--model); load the frames into memory (at most kMaxDistinctFrames distinct ones, cycled);
+// warm up; then alternate blocks of --block frames: ours (process() + publish-prep), then the
+// libtorch baseline on the same frames, until ours has --frames samples. Per frame and stage:
+// Pipeline's StageTimes; publish-prep (the Detection2DArray CDR written into a preallocated
+// buffer, as the DDS component's writer does) and total (process() + publish-prep) by the
+// bench's clock. Over our blocks only: heap calls in every thread (malloc & co. are counted by
+// an interposer linked into this executable, switched on around process() and publish-prep),
+// getrusage deltas for the process and for the calling thread.
+#include "bench_pipeline.hpp"
+
+#include <sys/resource.h>
+#include <unistd.h>
+
+#include <CLI/CLI.hpp>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <ctime>
+#include <filesystem>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <opencv2/core.hpp>
+#include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
+#include <string>
+#include <vector>
+
+#include "alloc_counter.hpp"
+#include "anomnovic/component/image_io.hpp"
+#include "anomnovic/component/localize_config.hpp"
+#include "anomnovic/component/pipeline.hpp"
+#include "report.hpp"
+#include "stats.hpp"
+#include "test_frames.hpp"
+#include "torch_baseline.hpp"
+
+#ifdef ANOMNOVIC_BENCH_WITH_DDS
+#include <fastcdr/Cdr.h>
+#include <fastcdr/FastBuffer.h>
+#include <fastcdr/exceptions/NotEnoughMemoryException.h>
+
+#include "anomnovic/component/node_config.hpp"
+#include "vision_msgs/msg/Detection2DArray.h"
+#endif
+
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+#include <torch/torch.h>
+#include <torch/version.h>
+#endif
+
+namespace anomnovic::bench {
+namespace {
+
+namespace fs = std::filesystem;
+using Clock = std::chrono::steady_clock;
+using component::Box;
+using component::Detections;
+using component::FrameView;
+using component::Pipeline;
+using component::PipelineConfig;
+
+constexpr int kMaxDistinctFrames = 32;  // frames kept in memory (1920x1440 rgb8: 8 MB each)
+constexpr double kMatchIou = 0.5;       // a baseline box matches one of ours at IoU >= this
+
+struct Args {
+  std::string config;
+  std::string model;
+  std::string images;
+  std::string video;
+  std::string size;  // synthetic frame size WxH
+  int frames = 200;
+  int warmup = 10;
+  int block = 10;
+  int threads = 0;  // 0: the config's
+  std::string cpus;
+  std::string isa;
+  std::string baseline = "libtorch";
+  std::string json;
+  std::string plots;
+  double budget_ms = 0;
+  bool fail_over_budget = false;
+  bool no_reexec = false;
+};
+
+double ms_between(Clock::time_point a, Clock::time_point b) {
+  return std::chrono::duration<double, std::milli>(b - a).count();
+}
+
+int usage_error(const std::string& m) {
+  std::fprintf(stderr, "anomnovic bench pipeline: %s\n", m.c_str());
+  return 2;
+}
+int failure(const std::string& m) {
+  std::fprintf(stderr, "anomnovic bench pipeline: %s\n", m.c_str());
+  return 1;
+}
+
+// ---- frames ----------------------------------------------------------------------------------
+
+struct FrameSet {
+  std::vector<component::RgbImage> frames;
+  std::vector<std::string> names;  // file name or "synthetic seed N" / "video frame N"
+  std::string source;              // for the report
+};
+
+bool image_extension(const fs::path& p) {
+  std::string e = p.extension().string();
+  std::transform(e.begin(), e.end(), e.begin(), [](unsigned char c) { return std::tolower(c); });
+  for (const char* x :
+       {".png", ".jpg", ".jpeg", ".bmp", ".ppm", ".pgm", ".tif", ".tiff", ".webp"}) {
+    if (e == x) return true;
+  }
+  return false;
+}
+
+runtime::Expected<FrameSet> load_images(const std::string& dir, int limit) {
+  std::error_code ec;
+  if (!fs::is_directory(dir, ec)) {
+    return runtime::make_error(runtime::Status::kNotFound, "--images " + dir + ": not a folder");
+  }
+  std::vector<fs::path> files;
+  for (const auto& e : fs::directory_iterator(dir, ec)) {
+    if (e.is_regular_file() && image_extension(e.path())) files.push_back(e.path());
+  }
+  std::sort(files.begin(), files.end());
+  if (files.empty()) {
+    return runtime::make_error(runtime::Status::kNotFound,
+                               "--images " + dir +
+                                   ": no image files (.png, .jpg, .jpeg, .bmp, .ppm, .pgm, .tif, "
+                                   ".webp) in it");
+  }
+  FrameSet s;
+  for (const fs::path& f : files) {
+    if (static_cast<int>(s.frames.size()) >= limit) break;
+    auto img = component::read_rgb(f.string());
+    if (!img) return img.error();
+    s.frames.push_back(std::move(*img));
+    s.names.push_back(f.filename().string());
+  }
+  s.source = "images from " + dir + " (" + std::to_string(s.frames.size()) + " of " +
+             std::to_string(files.size()) + " files, in name order, cycled)";
+  return s;
+}
+
+runtime::Expected<FrameSet> load_video(const std::string& path, int limit) {
+  std::error_code ec;
+  if (!fs::is_regular_file(path, ec)) {
+    return runtime::make_error(runtime::Status::kNotFound, "--video " + path + ": no such file");
+  }
+  cv::VideoCapture cap(path);
+  if (!cap.isOpened()) {
+    return runtime::make_error(runtime::Status::kParseError,
+                               "--video " + path + ": OpenCV cannot open it as a video");
+  }
+  FrameSet s;
+  cv::Mat bgr, rgb;
+  while (static_cast<int>(s.frames.size()) < limit && cap.read(bgr) && !bgr.empty()) {
+    if (bgr.channels() == 1) {
+      cv::cvtColor(bgr, rgb, cv::COLOR_GRAY2RGB);
+    } else {
+      cv::cvtColor(bgr, rgb, cv::COLOR_BGR2RGB);
+    }
+    component::RgbImage im;
+    im.width = rgb.cols;
+    im.height = rgb.rows;
+    im.pixels.assign(rgb.data, rgb.data + rgb.total() * 3);
+    s.names.push_back("video frame " + std::to_string(s.frames.size()));
+    s.frames.push_back(std::move(im));
+  }
+  if (s.frames.empty()) {
+    return runtime::make_error(runtime::Status::kParseError,
+                               "--video " + path + ": no frame could be decoded");
+  }
+  s.source = "video " + path + " (first " + std::to_string(s.frames.size()) + " frames, cycled)";
+  return s;
+}
+
+// Seeded noise frames with a bright block (tests/support/test_frames.hpp's blob frame).
+FrameSet synthetic_frames(int w, int h, int count) {
+  FrameSet s;
+  for (int i = 0; i < count; ++i) {
+    component::RgbImage im;
+    im.width = w;
+    im.height = h;
+    im.pixels = testing::blob_frame_rgb(w, h, 1000u + static_cast<unsigned>(i));
+    s.frames.push_back(std::move(im));
+    s.names.push_back("synthetic seed " + std::to_string(1000 + i));
+  }
+  s.source = "synthetic " + std::to_string(w) + "x" + std::to_string(h) + " (" +
+             std::to_string(count) + " seeded noise frames with a bright block, cycled)";
+  return s;
+}
+
+FrameView view_of(const component::RgbImage& im) {
+  return FrameView{im.width, im.height, component::PixelFormat::kRgb8,
+                   static_cast<std::size_t>(im.width) * 3, im.pixels.data()};
+}
+
+// ---- publish-prep: the Detection2DArray CDR ---------------------------------------------------
+
+#ifdef ANOMNOVIC_BENCH_WITH_DDS
+constexpr std::size_t kCdrFixed = 1024;         // header, lengths, alignment
+constexpr std::size_t kCdrPerDetection = 1024;  // >= one Detection2D
+
+// The CDR of vision_msgs/Detection2DArray for `d` (class-agnostic: one hypothesis "object" per
+// box, identity pose, zero covariance), field by field as the DDS component's writer
+// (dds_node.cpp, Detection2DArrayOutType) writes it; returns the byte count, 0 if it does not
+// fit. No heap allocation.
+std::size_t write_detection2d_array(char* buf, std::size_t cap, std::int32_t sec,
+                                    std::uint32_t nanosec, const char* frame_id,
+                                    const Detections& d) noexcept {
+  static const double kZeroCovariance[36] = {};
+  try {
+    eprosima::fastcdr::FastBuffer fb(buf, cap);
+    eprosima::fastcdr::Cdr ser(fb, eprosima::fastcdr::Cdr::DEFAULT_ENDIAN,
+                               eprosima::fastcdr::Cdr::DDS_CDR);
+    ser.serialize_encapsulation();
+    auto header = [&] {
+      ser.serialize(sec);
+      ser.serialize(nanosec);
+      ser.serialize(frame_id);
+    };
+    header();
+    ser.serialize(static_cast<std::uint32_t>(d.count));
+    for (int i = 0; i < d.count; ++i) {
+      const Box& b = d.boxes[static_cast<std::size_t>(i)];
+      header();
+      ser.serialize(static_cast<std::uint32_t>(1));
+      ser.serialize("object");
+      ser.serialize(static_cast<double>(b.score));
+      for (int k = 0; k < 6; ++k) ser.serialize(0.0);
+      ser.serialize(1.0);
+      ser.serializeArray(kZeroCovariance, 36);
+      ser.serialize(static_cast<double>(b.x) + 0.5 * b.w);
+      ser.serialize(static_cast<double>(b.y) + 0.5 * b.h);
+      ser.serialize(0.0);
+      ser.serialize(static_cast<double>(b.w));
+      ser.serialize(static_cast<double>(b.h));
+      ser.serialize("");
+    }
+    return ser.getSerializedDataLength();
+  } catch (...) {
+    return 0;
+  }
+}
+
+// Decodes the buffer with the generated type and checks it carries d's boxes.
+std::string check_detection2d_array(char* buf, std::size_t len, const Detections& d) {
+  try {
+    eprosima::fastcdr::FastBuffer fb(buf, len);
+    eprosima::fastcdr::Cdr cdr(fb, eprosima::fastcdr::Cdr::DEFAULT_ENDIAN,
+                               eprosima::fastcdr::Cdr::DDS_CDR);
+    cdr.read_encapsulation();
+    vision_msgs::msg::Detection2DArray m;
+    m.deserialize(cdr);
+    if (m.detections().size() != static_cast<std::size_t>(d.count)) {
+      return "decoded " + std::to_string(m.detections().size()) + " detections, expected " +
+             std::to_string(d.count);
+    }
+    for (int i = 0; i < d.count; ++i) {
+      const auto& bb = m.detections()[static_cast<std::size_t>(i)].bbox();
+      const Box& b = d.boxes[static_cast<std::size_t>(i)];
+      if (bb.size_x() != static_cast<double>(b.w) || bb.size_y() != static_cast<double>(b.h)) {
+        return "detection " + std::to_string(i) + " decodes with another box size";
+      }
+    }
+  } catch (const std::exception& e) {
+    return std::string("cannot decode: ") + e.what();
+  }
+  return "";
+}
+#endif
+
+// ---- box agreement ---------------------------------------------------------------------------
+
+float iou(const Box& a, const Box& b) {
+  const float ix = std::max(0.0f, std::min(a.x + a.w, b.x + b.w) - std::max(a.x, b.x));
+  const float iy = std::max(0.0f, std::min(a.y + a.h, b.y + b.h) - std::max(a.y, b.y));
+  const float inter = ix * iy;
+  const float uni = a.w * a.h + b.w * b.h - inter;
+  return uni > 0 ? inter / uni : 0.0f;
+}
+
+// Greedy one-to-one matching (ours in score order, best unmatched IoU >= kMatchIou).
+int match_boxes(const Box* ours, int n_ours, const Box* theirs, int n_theirs,
+                std::vector<char>& used) {
+  used.assign(static_cast<std::size_t>(n_theirs), 0);
+  int matched = 0;
+  for (int i = 0; i < n_ours; ++i) {
+    int best = -1;
+    float best_iou = static_cast<float>(kMatchIou);
+    for (int j = 0; j < n_theirs; ++j) {
+      const float v = iou(ours[i], theirs[j]);
+      if (!used[static_cast<std::size_t>(j)] && v >= best_iou) {
+        best = j;
+        best_iou = v;
+      }
+    }
+    if (best >= 0) {
+      used[static_cast<std::size_t>(best)] = 1;
+      ++matched;
+    }
+  }
+  return matched;
+}
+
+// ---- rusage ----------------------------------------------------------------------------------
+
+struct Usage {
+  long minflt = 0, majflt = 0, nvcsw = 0, nivcsw = 0;
+};
+Usage usage(int who) {
+  rusage r{};
+  getrusage(who, &r);
+  return {r.ru_minflt, r.ru_majflt, r.ru_nvcsw, r.ru_nivcsw};
+}
+void accumulate(Usage& acc, const Usage& a, const Usage& b) {
+  acc.minflt += b.minflt - a.minflt;
+  acc.majflt += b.majflt - a.majflt;
+  acc.nvcsw += b.nvcsw - a.nvcsw;
+  acc.nivcsw += b.nivcsw - a.nivcsw;
+}
+nlohmann::json usage_json(const Usage& u, int frames) {
+  const double n = frames > 0 ? frames : 1;
+  return {{"minor_faults_per_frame", u.minflt / n},
+          {"major_faults_per_frame", u.majflt / n},
+          {"voluntary_context_switches_per_frame", u.nvcsw / n},
+          {"involuntary_context_switches_per_frame", u.nivcsw / n},
+          {"minor_faults", u.minflt},
+          {"major_faults", u.majflt},
+          {"voluntary_context_switches", u.nvcsw},
+          {"involuntary_context_switches", u.nivcsw}};
+}
+
+// ---- libtorch baseline -----------------------------------------------------------------------
+
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+// The obvious alternative: OpenCV resize (INTER_AREA shrinking, INTER_LINEAR enlarging) and
+// torch ops for the normalisation, TorchMae on the same weights, our Localizer on its output.
+struct TorchPipeline {
+  std::shared_ptr<training::TorchMae> mae;
+  torch::Tensor mean, std;  // [3, 1, 1]
+  std::optional<component::Localizer> localizer;
+  int size = 0;
+  cv::Mat resized;
+  Detections dets;
+};
+
+runtime::Expected<std::unique_ptr<TorchPipeline>> make_torch_pipeline(const Pipeline& p) {
+  auto t = std::make_unique<TorchPipeline>();
+  const runtime::MaeConfig& mc = p.mae_config();
+  t->mae = std::make_shared<training::TorchMae>(to_torch_config(mc), 1);
+  t->mae->eval();
+  if (auto r = load_into_torch(*t->mae, p.config().model_dir); !r) return r.error();
+  t->mean = torch::tensor({mc.input_mean[0], mc.input_mean[1], mc.input_mean[2]}).view({3, 1, 1});
+  t->std = torch::tensor({mc.input_std[0], mc.input_std[1], mc.input_std[2]}).view({3, 1, 1});
+  auto loc = component::Localizer::configure(p.config().localize, mc.image_size,
+                                             p.config().max_detections);
+  if (!loc) return loc.error();
+  t->localizer.emplace(std::move(*loc));
+  t->size = mc.image_size;
+  t->dets.boxes.resize(static_cast<std::size_t>(p.config().max_detections));
+  return t;
+}
+
+struct TorchTimes {
+  double preprocess, mae, localize, total;
+};
+
+TorchTimes run_torch(TorchPipeline& t, const component::RgbImage& im) {
+  torch::NoGradGuard no_grad;
+  const auto t0 = Clock::now();
+  const cv::Mat src(im.height, im.width, CV_8UC3, const_cast<std::uint8_t*>(im.pixels.data()));
+  const bool shrink = im.width >= t.size && im.height >= t.size;
+  cv::resize(src, t.resized, cv::Size(t.size, t.size), 0, 0,
+             shrink ? cv::INTER_AREA : cv::INTER_LINEAR);
+  torch::Tensor x = torch::from_blob(t.resized.data, {t.size, t.size, 3}, torch::kUInt8)
+                        .permute({2, 0, 1})
+                        .to(torch::kFloat32)
+                        .div_(255.0)
+                        .sub_(t.mean)
+                        .div_(t.std)
+                        .unsqueeze(0)
+                        .contiguous();
+  const auto t1 = Clock::now();
+  torch::Tensor y = t.mae->forward(x).contiguous();
+  const auto t2 = Clock::now();
+  const int n = t.localizer->run(y.data_ptr<float>(), x.data_ptr<float>(), im.width, im.height,
+                                 t.dets.boxes.data());
+  t.dets.count = std::max(n, 0);
+  const auto t3 = Clock::now();
+  return {ms_between(t0, t1), ms_between(t1, t2), ms_between(t2, t3), ms_between(t0, t3)};
+}
+#endif
+
+// ---- run -------------------------------------------------------------------------------------
+
+const char* kStageNames[] = {"preprocess", "mae",     "localize",     "crops",
+                             "tower",      "decoder", "publish_prep", "total"};
+constexpr int kStages = 8;
+enum StageIndex { kPre, kMae, kLoc, kCrops, kTower, kDecoder, kPublish, kTotal };
+
+int run(const Args& a) {
+  // Configuration: the component's YAML, or a model directory with its localize.json.
+  PipelineConfig pc;
+  double budget_ms = a.budget_ms;
+  bool size_from_config = false;
+  if (!a.config.empty()) {
+#ifdef ANOMNOVIC_BENCH_WITH_DDS
+    auto nc = component::load_node_config(a.config);
+    if (!nc) return usage_error(nc.error().message);
+    pc = nc->pipeline;
+    size_from_config = true;
+    if (budget_ms <= 0) budget_ms = nc->latency_budget_ms;  // health.latency_budget_ms
+#else
+    return usage_error(
+        "--config needs the DDS component (this build has ANOMNOVIC_WITH_DDS=OFF); "
+        "use --model DIR");
+#endif
+  } else {
+    pc.model_dir = a.model;
+    auto lc = component::model_localize_config(a.model);
+    if (!lc) return usage_error(lc.error().message);
+    pc.localize = *lc;
+  }
+  if (a.fail_over_budget && budget_ms <= 0) {
+    return usage_error(
+        "--fail-over-budget needs a budget (--budget-ms, or health.latency_budget_ms in --config)");
+  }
+  if (a.threads > 0) pc.threads = a.threads;
+  if (!a.cpus.empty()) {
+    pc.cpus.clear();
+    if (!runtime::parse_cpu_list(a.cpus, &pc.cpus)) {
+      return usage_error("--cpus: cannot parse '" + a.cpus + "' (expected e.g. 0,1 or 0-1)");
+    }
+  }
+  if (!a.isa.empty()) pc.isa = a.isa;
+
+  // Frames.
+  const int distinct = std::min(kMaxDistinctFrames, std::max(1, a.frames + a.warmup));
+  FrameSet fs;
+  if (!a.images.empty()) {
+    auto s = load_images(a.images, distinct);
+    if (!s) return failure(s.error().message);
+    fs = std::move(*s);
+  } else if (!a.video.empty()) {
+    auto s = load_video(a.video, distinct);
+    if (!s) return failure(s.error().message);
+    fs = std::move(*s);
+  } else {
+    int w = 1920, h = 1440;
+    if (!a.size.empty()) {
+      char x = 0;
+      char rest = 0;
+      if (std::sscanf(a.size.c_str(), "%d%c%d%c", &w, &x, &h, &rest) != 3 || x != 'x' || w < 1 ||
+          h < 1 || w > 16384 || h > 16384) {
+        return usage_error("--size: expected WxH (1..16384 each, e.g. 1920x1440), got '" + a.size +
+                           "'");
+      }
+    } else if (size_from_config) {
+      w = pc.max_frame_width;
+      h = pc.max_frame_height;
+    }
+    fs = synthetic_frames(w, h, std::min(distinct, 4));
+  }
+  if (a.config.empty()) {
+    // --model: the frames set the accepted size.
+    pc.max_frame_width = 1;
+    pc.max_frame_height = 1;
+    for (const auto& f : fs.frames) {
+      pc.max_frame_width = std::max(pc.max_frame_width, f.width);
+      pc.max_frame_height = std::max(pc.max_frame_height, f.height);
+    }
+  } else {
+    for (std::size_t i = 0; i < fs.frames.size(); ++i) {
+      if (fs.frames[i].width > pc.max_frame_width || fs.frames[i].height > pc.max_frame_height) {
+        return failure(fs.names[i] + ": " + std::to_string(fs.frames[i].width) + "x" +
+                       std::to_string(fs.frames[i].height) + " is larger than " + a.config +
+                       "'s pipeline.max_frame_width x max_frame_height (" +
+                       std::to_string(pc.max_frame_width) + "x" +
+                       std::to_string(pc.max_frame_height) + ")");
+      }
+    }
+  }
+
+  const ThreadPlacement start_placement = current_thread_placement("caller");
+  auto pr = Pipeline::configure(pc);
+  if (!pr) return failure(pr.error().message);
+  Pipeline& p = *pr;
+  Detections dets = p.make_detections();
+  const runtime::MaeConfig& mc = p.mae_config();
+  const char* isa = kernels::to_string(p.isa());
+
+  std::printf(
+      "anomnovic bench pipeline: MAE %d px (enc %d x %d, dec %d x %d), %.2f GFLOP; %d threads%s; "
+      "isa %s\nframes: %s\n",
+      mc.image_size, mc.enc_depth, mc.enc_width, mc.dec_depth, mc.dec_width, mc.flops() / 1e9,
+      p.threads(), pc.cpus.empty() ? " (unpinned)" : (" on cpus " + a.cpus).c_str(), isa,
+      fs.source.c_str());
+
+  // Baseline.
+  bool with_torch = false;
+  std::string baseline_note;
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+  std::unique_ptr<TorchPipeline> tp;
+  if (a.baseline == "libtorch") {
+    torch::set_num_threads(p.threads());
+    auto t = make_torch_pipeline(p);
+    if (!t) return failure("libtorch baseline: " + t.error().message);
+    tp = std::move(*t);
+    with_torch = true;
+  }
+#else
+  if (a.baseline == "libtorch") {
+    baseline_note = "not built (libtorch-dev missing at configure time)";
+    std::printf("libtorch baseline: %s\n", baseline_note.c_str());
+  }
+#endif
+
+  // Publish-prep buffer, preallocated.
+#ifdef ANOMNOVIC_BENCH_WITH_DDS
+  std::vector<char> cdr(kCdrFixed + kCdrPerDetection * static_cast<std::size_t>(dets.boxes.size()));
+#endif
+  std::size_t cdr_len = 0;
+  const char* frame_id = "bench";
+  auto publish_prep = [&](const Detections& d) noexcept {
+#ifdef ANOMNOVIC_BENCH_WITH_DDS
+    timespec ts{};
+    clock_gettime(CLOCK_REALTIME, &ts);
+    cdr_len = write_detection2d_array(cdr.data(), cdr.size(), static_cast<std::int32_t>(ts.tv_sec),
+                                      static_cast<std::uint32_t>(ts.tv_nsec), frame_id, d);
+#else
+    (void)d;
+#endif
+  };
+
+  // Warm-up (both engines).
+  const std::size_t nf = fs.frames.size();
+  for (int i = 0; i < a.warmup; ++i) {
+    const auto st = p.process(view_of(fs.frames[static_cast<std::size_t>(i) % nf]), dets);
+    if (st != component::ProcessStatus::kOk) {
+      return failure(fs.names[static_cast<std::size_t>(i) % nf] +
+                     ": process: " + component::to_string(st));
+    }
+    publish_prep(dets);
+  }
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+  for (int i = 0; with_torch && i < std::max(1, a.warmup / 2); ++i) {
+    run_torch(*tp, fs.frames[static_cast<std::size_t>(i) % nf]);
+  }
+#endif
+
+  // The heap counter must see heap calls, or its zero below would mean nothing.
+  {
+    const std::uint64_t before = testing::heap_allocations();
+    testing::set_heap_counting(true);
+    void* volatile probe = std::malloc(64);
+    testing::set_heap_counting(false);
+    std::free(probe);
+    if (testing::heap_allocations() != before + 1) {
+      return failure("the heap-call counter did not count a malloc (interposer not linked?)");
+    }
+  }
+
+  // Timed loop.
+  const std::size_t n = static_cast<std::size_t>(a.frames);
+  std::vector<std::vector<double>> ours(kStages), theirs(kStages);
+  for (auto& v : ours) v.reserve(n);
+  for (auto& v : theirs) v.reserve(n);
+  std::vector<double> boxes_per_frame;
+  boxes_per_frame.reserve(n);
+  // Our boxes of the current block, compared with the baseline's on the same frames.
+  std::vector<std::vector<Box>> block_boxes(static_cast<std::size_t>(a.block),
+                                            std::vector<Box>(dets.boxes.size()));
+  std::vector<int> block_counts(static_cast<std::size_t>(a.block), 0);
+  std::vector<char> used;
+  long long match_ours = 0, match_theirs = 0, matched = 0, frames_compared = 0,
+            frames_identical_count = 0;
+  std::uint64_t allocs = 0;
+  Usage self_acc, thread_acc;
+  double timed_wall_ms = 0;
+  std::size_t next = static_cast<std::size_t>(a.warmup);
+  while (ours[kTotal].size() < n) {
+    const std::size_t first = next;
+    const int this_block =
+        static_cast<int>(std::min<std::size_t>(a.block, n - ours[kTotal].size()));
+    const Usage s0 = usage(RUSAGE_SELF), th0 = usage(RUSAGE_THREAD);
+    const auto b0 = Clock::now();
+    for (int k = 0; k < this_block; ++k) {
+      const component::RgbImage& im = fs.frames[(first + static_cast<std::size_t>(k)) % nf];
+      const FrameView v = view_of(im);
+      const std::uint64_t a0 = testing::heap_allocations();
+      testing::set_heap_counting(true);
+      const auto t0 = Clock::now();
+      const auto st = p.process(v, dets);
+      const auto t1 = Clock::now();
+      publish_prep(dets);
+      const auto t2 = Clock::now();
+      testing::set_heap_counting(false);
+      allocs += testing::heap_allocations() - a0;
+      if (st != component::ProcessStatus::kOk) {
+        return failure(fs.names[(first + static_cast<std::size_t>(k)) % nf] +
+                       ": process: " + component::to_string(st));
+      }
+      const component::StageTimes& t = dets.times;
+      ours[kPre].push_back(t.preprocess_ms);
+      ours[kMae].push_back(t.mae_ms);
+      ours[kLoc].push_back(t.localize_ms);
+      ours[kCrops].push_back(t.crops_ms);
+      ours[kTower].push_back(t.tower_ms);
+      ours[kDecoder].push_back(t.decoder_ms);
+      ours[kPublish].push_back(ms_between(t1, t2));
+      ours[kTotal].push_back(ms_between(t0, t2));
+      boxes_per_frame.push_back(dets.count);
+      std::copy(dets.boxes.begin(), dets.boxes.end(),
+                block_boxes[static_cast<std::size_t>(k)].begin());
+      block_counts[static_cast<std::size_t>(k)] = dets.count;
+    }
+    timed_wall_ms += ms_between(b0, Clock::now());
+    accumulate(self_acc, s0, usage(RUSAGE_SELF));
+    accumulate(thread_acc, th0, usage(RUSAGE_THREAD));
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+    for (int k = 0; with_torch && k < this_block; ++k) {
+      const TorchTimes tt = run_torch(*tp, fs.frames[(first + static_cast<std::size_t>(k)) % nf]);
+      theirs[kPre].push_back(tt.preprocess);
+      theirs[kMae].push_back(tt.mae);
+      theirs[kLoc].push_back(tt.localize);
+      theirs[kTotal].push_back(tt.total);
+      const int no = block_counts[static_cast<std::size_t>(k)], nt = tp->dets.count;
+      const int m = match_boxes(block_boxes[static_cast<std::size_t>(k)].data(), no,
+                                tp->dets.boxes.data(), nt, used);
+      match_ours += no;
+      match_theirs += nt;
+      matched += m;
+      ++frames_compared;
+      if (m == no && m == nt) ++frames_identical_count;
+    }
+#endif
+    next += static_cast<std::size_t>(this_block);
+  }
+
+  // Results.
+  const bool classifier = !p.config().classifier_dir.empty();
+  std::vector<StageRow> rows;
+  std::vector<std::string> stage_names;
+  for (int s = 0; s < kStages; ++s) {
+    const bool classifier_stage = s == kCrops || s == kTower || s == kDecoder;
+    if (classifier_stage && !classifier) continue;
+    StageRow r;
+    r.name = kStageNames[s];
+    r.ms = summarize(ours[static_cast<std::size_t>(s)]);
+    if (!theirs[static_cast<std::size_t>(s)].empty()) {
+      r.has_baseline = true;
+      r.baseline_ms = summarize(theirs[static_cast<std::size_t>(s)]);
+    }
+    rows.push_back(r);
+    if (s != kTotal) stage_names.push_back(r.name);
+  }
+  const Summary total = summarize(ours[kTotal]);
+  const double fps = timed_wall_ms > 0 ? 1000.0 * static_cast<double>(n) / timed_wall_ms : 0.0;
+  const double allocs_per_frame = static_cast<double>(allocs) / static_cast<double>(n);
+  const double boxes_mean = summarize(boxes_per_frame).mean;
+  std::printf("\n");
+  print_stage_table(stdout,
+                    with_torch ? "per stage, ms (base = libtorch: OpenCV resize + torch "
+                                 "normalise, TorchMae, our localizer on its output)"
+                               : "per stage, ms",
+                    rows);
+  std::printf("\nframes/s: %.1f (%zu frames, %.1f boxes/frame)\n", fps, n, boxes_mean);
+  std::printf("heap allocations per frame (all threads, process + publish-prep): %.3f (%llu)\n",
+              allocs_per_frame, static_cast<unsigned long long>(allocs));
+  const double dn = static_cast<double>(n);
+  std::printf(
+      "per frame, process:       minor faults %.3f, major faults %.3f, voluntary cs %.3f, "
+      "involuntary cs %.3f\n",
+      self_acc.minflt / dn, self_acc.majflt / dn, self_acc.nvcsw / dn, self_acc.nivcsw / dn);
+  std::printf(
+      "per frame, caller thread: minor faults %.3f, major faults %.3f, voluntary cs %.3f, "
+      "involuntary cs %.3f\n",
+      thread_acc.minflt / dn, thread_acc.majflt / dn, thread_acc.nvcsw / dn,
+      thread_acc.nivcsw / dn);
+  std::printf("classifier stages (crops, tower, decoder): %s%s\n",
+              classifier ? "configured" : "not configured",
+              with_torch ? "; classifier baseline: not available" : "");
+  if (with_torch) {
+    std::printf(
+        "boxes libtorch vs ours (IoU >= %.1f, one-to-one): %lld of %lld ours matched, libtorch "
+        "%lld; frames with the same boxes: %lld of %lld\n",
+        kMatchIou, matched, match_ours, match_theirs, frames_identical_count, frames_compared);
+  }
+  std::string cdr_check = "not built (ANOMNOVIC_WITH_DDS=OFF)";
+#ifdef ANOMNOVIC_BENCH_WITH_DDS
+  cdr_check =
+      cdr_len == 0 ? "buffer too small" : check_detection2d_array(cdr.data(), cdr_len, dets);
+  std::printf("publish-prep: vision_msgs/Detection2DArray CDR, %zu bytes last frame, %s\n", cdr_len,
+              cdr_check.empty() ? "decodes with the generated type" : cdr_check.c_str());
+  if (!cdr_check.empty()) return failure("publish-prep: " + cdr_check);
+#endif
+
+  const bool over_budget = budget_ms > 0 && total.p99 > budget_ms;
+  if (budget_ms > 0) {
+    std::printf("latency budget %.3f ms: total p99 %.3f ms, %s\n", budget_ms, total.p99,
+                over_budget ? "OVER BUDGET" : "within");
+  }
+
+  // JSON.
+  ThreadPlacement caller = current_thread_placement("caller (MAE worker 0)");
+  if (!pc.cpus.empty()) caller.cpus = {pc.cpus[0]};
+  std::vector<ThreadPlacement> threads = {caller};
+  if (p.threads() > 1) {
+    ThreadPlacement w;
+    w.role = "MAE workers";
+    w.threads = p.threads() - 1;
+    if (!pc.cpus.empty()) {
+      w.cpus.assign(pc.cpus.begin() + 1, pc.cpus.end());
+      w.affinity = w.cpus;
+    } else {
+      w.affinity = start_placement.affinity;
+    }
+    threads.push_back(w);
+  }
+  nlohmann::json j = report_json("pipeline", isa, threads);
+  j["config"] = {{"config_file", a.config},
+                 {"model", pc.model_dir},
+                 {"mae",
+                  {{"image_size", mc.image_size},
+                   {"patch_size", mc.patch_size},
+                   {"enc_width", mc.enc_width},
+                   {"enc_depth", mc.enc_depth},
+                   {"dec_width", mc.dec_width},
+                   {"dec_depth", mc.dec_depth},
+                   {"gflop", mc.flops() / 1e9}}},
+                 {"frames_source", fs.source},
+                 {"frame_width", fs.frames[0].width},
+                 {"frame_height", fs.frames[0].height},
+                 {"frames", a.frames},
+                 {"warmup", a.warmup},
+                 {"block", a.block},
+                 {"threads", p.threads()},
+                 {"cpus", pc.cpus},
+                 {"placement", runtime::to_string(pc.placement)},
+                 {"max_detections", pc.max_detections},
+                 {"classifier_configured", classifier}};
+  j["stages"] = stage_rows_json(rows);
+  j["frames_per_second"] = fps;
+  j["boxes_per_frame_mean"] = boxes_mean;
+  j["allocations_per_frame"] = allocs_per_frame;
+  j["allocations_total"] = allocs;
+  j["rusage"] = {{"process", usage_json(self_acc, a.frames)},
+                 {"caller_thread", usage_json(thread_acc, a.frames)}};
+  j["publish_prep"] = {{"message", "vision_msgs/Detection2DArray (CDR)"},
+                       {"bytes_last_frame", cdr_len},
+                       {"decode_check", cdr_check.empty() ? "ok" : cdr_check}};
+  nlohmann::json base = {{"engine", a.baseline}, {"available", with_torch}};
+  if (a.baseline == "libtorch" && !with_torch) base["reason"] = baseline_note;
+  if (with_torch) {
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+    base["version"] = std::to_string(TORCH_VERSION_MAJOR) + "." +
+                      std::to_string(TORCH_VERSION_MINOR) + "." +
+                      std::to_string(TORCH_VERSION_PATCH);
+#endif
+    base["stages_compared"] = {"preprocess", "mae", "localize", "total"};
+    base["box_match"] = {{"iou_threshold", kMatchIou},
+                         {"frames_compared", frames_compared},
+                         {"frames_with_same_boxes", frames_identical_count},
+                         {"ours_boxes", match_ours},
+                         {"baseline_boxes", match_theirs},
+                         {"matched", matched}};
+    base["classifier"] = classifier ? "not available: no libtorch tower/decoder baseline yet"
+                                    : "not available: no classifier stage configured";
+  }
+  j["baseline"] = base;
+  j["budget"] = {{"budget_ms", budget_ms > 0 ? nlohmann::json(budget_ms) : nlohmann::json(nullptr)},
+                 {"total_p99_ms", total.p99},
+                 {"over_budget", over_budget}};
+  j["total_samples_ms"] = ours[kTotal];
+  if (!a.json.empty()) {
+    if (auto r = write_json(a.json, j); !r) return failure(r.error().message);
+  }
+
+  // Plots.
+  if (!a.plots.empty()) {
+    std::error_code ec;
+    fs::create_directories(a.plots, ec);
+    if (ec) return failure("--plots " + a.plots + ": " + ec.message());
+    PlotOptions o;
+    o.budget_ms = budget_ms;
+    o.title = "bench pipeline: total latency per frame (" + std::to_string(n) + " frames)";
+    if (auto r = plot_histogram((fs::path(a.plots) / "histogram.png").string(), ours[kTotal], o);
+        !r) {
+      return failure(r.error().message);
+    }
+    std::vector<std::string> bars = {"anomnovic p50"};
+    std::vector<std::vector<double>> values(1);
+    for (const StageRow& r : rows) {
+      if (r.name != "total") values[0].push_back(r.ms.p50);
+    }
+    if (with_torch) {
+      bars.push_back("libtorch p50");
+      values.emplace_back();
+      for (const StageRow& r : rows) {
+        if (r.name != "total") values[1].push_back(r.has_baseline ? r.baseline_ms.p50 : 0.0);
+      }
+    }
+    o.title = "bench pipeline: p50 per stage";
+    o.y_label = "ms";
+    if (auto r = plot_stacked_bar((fs::path(a.plots) / "stages.png").string(), stage_names, bars,
+                                  values, o);
+        !r) {
+      return failure(r.error().message);
+    }
+    std::vector<Series> series = {{"anomnovic total", ours[kTotal], {}}};
+    if (with_torch) series.push_back({"libtorch total", theirs[kTotal], {}});
+    o.title = "bench pipeline: latency over time";
+    o.y_label.clear();
+    if (auto r = plot_timeline((fs::path(a.plots) / "timeline.png").string(), series, o); !r) {
+      return failure(r.error().message);
+    }
+    std::printf("plots: %s/{histogram,stages,timeline}.png\n", a.plots.c_str());
+  }
+  if (over_budget && a.fail_over_budget) return 3;
+  return 0;
+}
+
+}  // namespace
+
+int bench_pipeline_main(int argc, char** argv) {
+  Args a;
+  CLI::App app{"The frame pipeline in-process (no DDS): per-stage latency, allocations, faults"};
+  auto* cfg = app.add_option("--config", a.config,
+                             "The component's YAML config (model, localize, threads, cpus, ...)");
+  auto* model = app.add_option("--model", a.model, "Model directory (instead of --config)");
+  cfg->excludes(model);
+  auto* images = app.add_option("--images", a.images, "Frames from the image files of a folder");
+  auto* video = app.add_option("--video", a.video, "Frames from a video file");
+  images->excludes(video);
+  app.add_option("--size", a.size,
+                 "Synthetic frame size WxH (default 1920x1440; with --config its max frame size)")
+      ->excludes(images)
+      ->excludes(video);
+  app.add_option("--frames", a.frames, "Timed frames (>= 100 for p99)")
+      ->check(CLI::Range(1, 1000000));
+  app.add_option("--warmup", a.warmup, "Untimed frames first")->check(CLI::Range(0, 100000));
+  app.add_option("--block", a.block, "Frames per engine before switching")
+      ->check(CLI::Range(1, 10000));
+  app.add_option("--threads", a.threads, "MAE threads (default: the config's)")
+      ->check(CLI::Range(1, 256));
+  app.add_option("--cpus", a.cpus, "Pin: one CPU per thread, the caller first (e.g. 0,1)");
+  app.add_option("--isa", a.isa, "scalar, avx2, avx512 (default: the config's or best)");
+  app.add_option("--baseline", a.baseline, "libtorch or none")
+      ->check(CLI::IsMember({"libtorch", "none"}));
+  app.add_option("--json", a.json,
+                 "Write the results as JSON (bench/schema/bench_pipeline.schema.json)");
+  app.add_option("--plots", a.plots, "Write histogram.png, stages.png, timeline.png here");
+  app.add_option("--budget-ms", a.budget_ms, "Latency budget for the total p99, ms")
+      ->check(CLI::Range(0.0, 3600e3));
+  app.add_flag("--fail-over-budget", a.fail_over_budget,
+               "Exit 3 when the total p99 is above the budget");
+  app.add_flag("--no-reexec", a.no_reexec,
+               "Do not restart with OMP_WAIT_POLICY=PASSIVE and OPENBLAS_NUM_THREADS=threads");
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e);
+  }
+  if (a.config.empty() && a.model.empty()) return usage_error("give --config FILE or --model DIR");
+  if (a.baseline == "libtorch" && !a.no_reexec) {
+    int threads = a.threads;
+#ifdef ANOMNOVIC_BENCH_WITH_DDS
+    if (threads == 0 && !a.config.empty()) {
+      auto nc = component::load_node_config(a.config);
+      if (!nc) return usage_error(nc.error().message);
+      threads = nc->pipeline.threads;
+    }
+#endif
+    reexec_with_torch_env("pipeline", std::max(threads, 1), argc, argv);
+  }
+  return run(a);
+}
+
+}  // namespace anomnovic::bench
