@@ -403,6 +403,9 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
         d["noun"] = best.noun;
         d["class_prob"] = static_cast<double>(best.prob);
         d["class_score"] = static_cast<double>(best.score);
+        // AnomNOVIC's detection score; the box's own score is kept as anomaly_score.
+        d["anomaly_score"] = static_cast<double>(b.score);
+        d["score"] = static_cast<double>(detection_score(best.score, b.score));
         labels[static_cast<std::size_t>(i)] = best.noun;
       } else {
         // Class-agnostic (no classifier), or no beam reached a guide target.

@@ -20,6 +20,7 @@
 #include <opencv2/imgproc.hpp>
 #include <string>
 
+#include "anomnovic/component/classifier.hpp"
 #include "anomnovic/component/coco_eval.hpp"
 #include "anomnovic/component/detect_command.hpp"
 #include "anomnovic/runtime/mae.hpp"
@@ -298,6 +299,12 @@ TEST_F(DetectTest, ClassifierWritesNounsThatEvalMatches) {
     EXPECT_GT(d.at("class_prob").get<double>(), 0.0);
     EXPECT_LE(d.at("class_prob").get<double>(), 1.0);
     EXPECT_LT(d.at("class_score").get<double>(), 0.0);
+    const double anomaly = d.at("anomaly_score").get<double>();
+    EXPECT_DOUBLE_EQ(
+        d.at("score").get<double>(),
+        static_cast<double>(component::detection_score(
+            static_cast<float>(d.at("class_score").get<double>()), static_cast<float>(anomaly))));
+    EXPECT_LT(d.at("score").get<double>(), anomaly);
   }
   EXPECT_TRUE(fs::exists(dir_ + "/viz/frame2.png"));
 
@@ -320,9 +327,16 @@ TEST_F(DetectTest, ClassifierWritesNounsThatEvalMatches) {
     EXPECT_EQ(classes[static_cast<std::size_t>(cat - 1)], d.at("noun").get<std::string>());
   }
 
-  // eval: GT with the classes as categories 1..3 and the first detection's box as an object of
-  // its class: the prompted output is matched by category_id, AP50 of that class is 1.
-  const auto& d0 = prompted.at(0);
+  // eval: GT with the classes as categories 1..3 and the best-scored detection's box as an
+  // object of its class: the prompted output is matched by category_id, AP50 of that class is 1.
+  auto best_of = [](const nlohmann::json& a) {
+    std::size_t k = 0;
+    for (std::size_t i = 1; i < a.size(); ++i) {
+      if (a[i].at("score").get<double>() > a[k].at("score").get<double>()) k = i;
+    }
+    return a[k];
+  };
+  const nlohmann::json d0 = best_of(prompted);
   const int c0 = d0.at("category_id");
   nlohmann::json gt{{"images", {{{"id", 1}, {"file_name", "frame2.png"}}}},
                     {"categories", nlohmann::json::array()},
@@ -343,7 +357,7 @@ TEST_F(DetectTest, ClassifierWritesNounsThatEvalMatches) {
   // Prompt-free output: its category_id indexes the model's noun list. A GT whose category with
   // that id has another name, and whose category named by the noun has the next id: plain eval
   // takes the id (wrong class, AP50 < 1), --by-noun matches the noun (AP50 1).
-  const auto& f0 = free.at(0);
+  const nlohmann::json f0 = best_of(free);
   const int fc = f0.at("category_id");
   gt["categories"] = {{{"id", fc}, {"name", "zz not a noun"}},
                       {{"id", fc + 1}, {"name", f0.at("noun")}}};

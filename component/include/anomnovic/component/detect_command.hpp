@@ -9,7 +9,9 @@
 // "noun": "object"} (what `anomnovic eval`'s load_coco_detections reads).
 // With --classifier DIR (classifier.hpp; all boxes of an image are classified, in batches of the
 // classifier's max_crops): "noun" is the best beam's noun, "class_prob" / "class_score" its
-// probability / log-probability, and "category_id" is the 1-based index of the noun in the
+// probability / log-probability, "score" the AnomNOVIC detection score exp(0.14 * class_score)
+// * anomaly score (detection_score), "anomaly_score" the box's score, and "category_id" is the
+// 1-based index of the noun in the
 // --classes list (prompted) or in the model's noun list (config.json vocab.nouns, prompt-free).
 // A box for which no beam reached a guide target stays {"category_id": 1, "noun": "object"}.
 //
