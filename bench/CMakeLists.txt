@@ -49,7 +49,8 @@ if(ANOMNOVIC_BUILD_TESTS AND COMMAND anomnovic_add_test)
   target_include_directories(test_bench_pipeline PRIVATE ${PROJECT_SOURCE_DIR}/tests/support)
   target_include_directories(test_bench_pipeline SYSTEM PRIVATE ${OpenCV_INCLUDE_DIRS})
   target_compile_definitions(test_bench_pipeline PRIVATE
-    ANOMNOVIC_BENCH_PATH="$<TARGET_FILE:anomnovic-bench>" ANOMNOVIC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+    ANOMNOVIC_BENCH_PATH="$<TARGET_FILE:anomnovic-bench>" ANOMNOVIC_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+    ANOMNOVIC_FIXTURES_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures")
   if(ANOMNOVIC_WITH_TORCH AND TARGET anomnovic_torch_mae)
     target_compile_definitions(test_bench_pipeline PRIVATE ANOMNOVIC_BENCH_WITH_TORCH=1)
   endif()

@@ -72,6 +72,7 @@ constexpr double kMatchIou = 0.5;       // a baseline box matches one of ours at
 struct Args {
   std::string config;
   std::string model;
+  std::string classifier;  // classifier model directory (with --model)
   std::string images;
   std::string video;
   std::string size;  // synthetic frame size WxH
@@ -426,6 +427,7 @@ int run(const Args& a) {
 #endif
   } else {
     pc.model_dir = a.model;
+    pc.classifier_dir = a.classifier;
     auto lc = component::model_localize_config(a.model);
     if (!lc) return usage_error(lc.error().message);
     pc.localize = *lc;
@@ -838,6 +840,10 @@ int bench_pipeline_main(int argc, char** argv) {
                              "The component's YAML config (model, localize, threads, cpus, ...)");
   auto* model = app.add_option("--model", a.model, "Model directory (instead of --config)");
   cfg->excludes(model);
+  app.add_option("--classifier", a.classifier,
+                 "With --model: a NOVIC classifier model directory (docs/novic.md); adds the "
+                 "crops, tower and decoder stages")
+      ->needs(model);
   auto* images = app.add_option("--images", a.images, "Frames from the image files of a folder");
   auto* video = app.add_option("--video", a.video, "Frames from a video file");
   images->excludes(video);

@@ -10,6 +10,7 @@
 #include <nlohmann/json.hpp>
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
+#include <opencv2/videoio.hpp>
 #include <string>
 
 #include "anomnovic/component/localize.hpp"
@@ -17,6 +18,7 @@
 #include "random_mae.hpp"
 #include "run_command.hpp"
 #include "test_frames.hpp"
+#include "tiny_classifier.hpp"
 
 namespace fs = std::filesystem;
 using anomnovic::testing::run_command;
@@ -252,3 +254,54 @@ TEST_F(BenchPipeline, LibtorchBaselineSameWeightsGivesRatiosAndMatchingBoxes) {
   EXPECT_EQ(validate(path("t.json")).exit_code, 0);
 }
 #endif
+
+TEST_F(BenchPipeline, ClassifierStagesAreTimedWithoutAllocations) {
+  ASSERT_TRUE(anomnovic::testing::write_tiny_classifier(ANOMNOVIC_FIXTURES_DIR, path("cls"), 5));
+  const auto r =
+      run_command(kBench + " pipeline --model " + model_ + " --classifier " + path("cls") +
+                  " --size 320x240 --frames 8 --warmup 2 --baseline none --json " + path("k.json"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json j = read_json(path("k.json"));
+  EXPECT_TRUE(j["config"]["classifier_configured"].get<bool>());
+  for (const char* s : {"crops", "tower", "decoder"}) {
+    const nlohmann::json* e = stage(j, s);
+    ASSERT_NE(e, nullptr) << s;
+    EXPECT_EQ((*e)["ms"]["n"], 8) << s;
+    EXPECT_GT((*e)["ms"]["min_ms"].get<double>(), 0.0) << s;  // boxes every frame: always run
+  }
+  EXPECT_EQ(j["allocations_per_frame"].get<double>(), 0.0);
+  EXPECT_EQ(validate(path("k.json")).exit_code, 0);
+}
+
+TEST_F(BenchPipeline, VideoFramesAndPinning) {
+  {
+    cv::VideoWriter w(path("v.avi"), cv::VideoWriter::fourcc('M', 'J', 'P', 'G'), 10,
+                      cv::Size(160, 120));
+    ASSERT_TRUE(w.isOpened());
+    for (int i = 0; i < 5; ++i) {
+      const auto px = anomnovic::testing::blob_frame_rgb(160, 120, 20 + i);
+      cv::Mat rgb(120, 160, CV_8UC3, const_cast<std::uint8_t*>(px.data())), bgr;
+      cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
+      w.write(bgr);
+    }
+  }
+  const auto r = run_command(kBench + " pipeline --model " + model_ + " --video " + path("v.avi") +
+                             " --frames 6 --warmup 1 --threads 1 --cpus 0 --baseline none --json " +
+                             path("v.json"));
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  const nlohmann::json j = read_json(path("v.json"));
+  EXPECT_NE(j["config"]["frames_source"].get<std::string>().find("first 5 frames"),
+            std::string::npos)
+      << j["config"]["frames_source"];
+  EXPECT_EQ(j["config"]["frame_width"], 160);
+  EXPECT_EQ(j["config"]["cpus"], nlohmann::json::array({0}));
+  const nlohmann::json& t = j["thread_placement"][0];
+  EXPECT_TRUE(t["pinned"].get<bool>());
+  EXPECT_EQ(t["affinity"], nlohmann::json::array({0}));  // the caller really runs on CPU 0 only
+  EXPECT_EQ(j["allocations_per_frame"].get<double>(), 0.0);
+  std::ofstream(path("not_a_video.avi")) << "no video here";
+  const auto bad = run_command(kBench + " pipeline --model " + model_ + " --video " +
+                               path("not_a_video.avi") + " --baseline none");
+  EXPECT_EQ(bad.exit_code, 1) << bad.output;
+  EXPECT_NE(bad.output.find("not_a_video.avi"), std::string::npos) << bad.output;
+}
