@@ -53,6 +53,9 @@
 #ifdef ANOMNOVIC_BENCH_WITH_TORCH
 #include <torch/torch.h>
 #include <torch/version.h>
+
+#include "anomnovic/runtime/safetensors.hpp"
+#include "anomnovic/training/torch_clip.hpp"
 #endif
 
 namespace anomnovic::bench {
@@ -352,6 +355,11 @@ struct TorchPipeline {
   int size = 0;
   cv::Mat resized;
   Detections dets;
+  // With a classifier: the image tower (training/torch_clip) on the tower's own weights, run on
+  // the crops our Cropper made for the same frame.
+  bool tower = false;
+  runtime::ClipTowerConfig tower_cfg;
+  training::TowerWeights tower_w;
 };
 
 runtime::Expected<std::unique_ptr<TorchPipeline>> make_torch_pipeline(const Pipeline& p) {
@@ -368,7 +376,28 @@ runtime::Expected<std::unique_ptr<TorchPipeline>> make_torch_pipeline(const Pipe
   t->localizer.emplace(std::move(*loc));
   t->size = mc.image_size;
   t->dets.boxes.resize(static_cast<std::size_t>(p.config().max_detections));
+  if (p.classifier() != nullptr) {
+    t->tower_cfg = p.classifier()->tower_config();
+    const std::string file = p.config().classifier_dir + "/tower/visual.safetensors";
+    auto st = runtime::SafeTensors::open(file);
+    if (!st) return st.error();
+    auto w = training::load_tower_weights(t->tower_cfg, *st);
+    if (!w) return runtime::make_error(w.error().code, file + ": " + w.error().message);
+    t->tower_w = std::move(*w);
+    t->tower = true;
+  }
   return t;
+}
+
+// The libtorch tower on n crops ([n][3][S][S], normalised); returns ms.
+double run_torch_tower(TorchPipeline& t, float* crops, int n) {
+  torch::NoGradGuard no_grad;
+  const int s = t.tower_cfg.image_size;
+  const auto t0 = Clock::now();
+  const torch::Tensor x = torch::from_blob(crops, {n, 3, s, s}, torch::kFloat32);
+  const torch::Tensor e = training::torch_tower_forward(t.tower_cfg, t.tower_w, x);
+  (void)e;
+  return ms_between(t0, Clock::now());
 }
 
 struct TorchTimes {
@@ -582,6 +611,16 @@ int run(const Args& a) {
   std::vector<std::vector<Box>> block_boxes(static_cast<std::size_t>(a.block),
                                             std::vector<Box>(dets.boxes.size()));
   std::vector<int> block_counts(static_cast<std::size_t>(a.block), 0);
+  // With a classifier and the baseline: our crops of the block's frames (the tower's input).
+  const component::Classifier* cls = p.classifier();
+  std::size_t crop_floats = 0;
+  if (cls != nullptr && with_torch) {
+    const int cs = cls->tower_config().image_size;
+    crop_floats = static_cast<std::size_t>(cls->max_crops()) * 3 * cs * cs;
+  }
+  std::vector<std::vector<float>> block_crops(static_cast<std::size_t>(a.block),
+                                              std::vector<float>(crop_floats));
+  std::vector<int> block_ncrops(static_cast<std::size_t>(a.block), 0);
   std::vector<char> used;
   long long match_ours = 0, match_theirs = 0, matched = 0, frames_compared = 0,
             frames_identical_count = 0;
@@ -624,6 +663,13 @@ int run(const Args& a) {
       std::copy(dets.boxes.begin(), dets.boxes.end(),
                 block_boxes[static_cast<std::size_t>(k)].begin());
       block_counts[static_cast<std::size_t>(k)] = dets.count;
+      if (crop_floats > 0) {
+        const std::size_t m = crop_floats / static_cast<std::size_t>(cls->max_crops()) *
+                              static_cast<std::size_t>(dets.classified);
+        std::copy(cls->tower_input(), cls->tower_input() + m,
+                  block_crops[static_cast<std::size_t>(k)].begin());
+        block_ncrops[static_cast<std::size_t>(k)] = dets.classified;
+      }
     }
     timed_wall_ms += ms_between(b0, Clock::now());
     accumulate(self_acc, s0, usage(RUSAGE_SELF));
@@ -634,7 +680,14 @@ int run(const Args& a) {
       theirs[kPre].push_back(tt.preprocess);
       theirs[kMae].push_back(tt.mae);
       theirs[kLoc].push_back(tt.localize);
-      theirs[kTotal].push_back(tt.total);
+      if (tp->tower) {
+        const int nc = block_ncrops[static_cast<std::size_t>(k)];
+        theirs[kTower].push_back(
+            nc > 0 ? run_torch_tower(*tp, block_crops[static_cast<std::size_t>(k)].data(), nc)
+                   : 0.0);
+      } else {
+        theirs[kTotal].push_back(tt.total);  // with a classifier the totals are not comparable
+      }
       const int no = block_counts[static_cast<std::size_t>(k)], nt = tp->dets.count;
       const int m = match_boxes(block_boxes[static_cast<std::size_t>(k)].data(), no,
                                 tp->dets.boxes.data(), nt, used);
@@ -690,7 +743,10 @@ int run(const Args& a) {
       thread_acc.nivcsw / dn);
   std::printf("classifier stages (crops, tower, decoder): %s%s\n",
               classifier ? "configured" : "not configured",
-              with_torch ? "; classifier baseline: not available" : "");
+              !with_torch  ? ""
+              : classifier ? "; baseline: libtorch tower on our crops, no crops/decoder baseline "
+                             "(so no baseline total)"
+                           : "; classifier baseline: not available");
   if (with_torch) {
     std::printf(
         "boxes libtorch vs ours (IoU >= %.1f, one-to-one): %lld of %lld ours matched, libtorch "
@@ -768,14 +824,20 @@ int run(const Args& a) {
                       std::to_string(TORCH_VERSION_MINOR) + "." +
                       std::to_string(TORCH_VERSION_PATCH);
 #endif
-    base["stages_compared"] = {"preprocess", "mae", "localize", "total"};
+    nlohmann::json compared = nlohmann::json::array();
+    for (const StageRow& r : rows) {
+      if (r.has_baseline) compared.push_back(r.name);
+    }
+    base["stages_compared"] = compared;
     base["box_match"] = {{"iou_threshold", kMatchIou},
                          {"frames_compared", frames_compared},
                          {"frames_with_same_boxes", frames_identical_count},
                          {"ours_boxes", match_ours},
                          {"baseline_boxes", match_theirs},
                          {"matched", matched}};
-    base["classifier"] = classifier ? "not available: no libtorch tower/decoder baseline yet"
+    base["classifier"] = classifier ? "tower: libtorch (training/torch_clip) on our crops of the "
+                                      "same frames; crops and decoder: not available, so no "
+                                      "baseline total"
                                     : "not available: no classifier stage configured";
   }
   j["baseline"] = base;

@@ -271,6 +271,24 @@ TEST_F(BenchPipeline, ClassifierStagesAreTimedWithoutAllocations) {
   }
   EXPECT_EQ(j["allocations_per_frame"].get<double>(), 0.0);
   EXPECT_EQ(validate(path("k.json")).exit_code, 0);
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+  // libtorch: the tower (training/torch_clip) on our crops; no crops/decoder baseline, so no
+  // baseline total.
+  const auto t =
+      run_command(kBench + " pipeline --model " + model_ + " --classifier " + path("cls") +
+                  " --size 320x240 --frames 4 --warmup 1 --json " + path("kt.json"));
+  ASSERT_EQ(t.exit_code, 0) << t.output;
+  const nlohmann::json jt = read_json(path("kt.json"));
+  const nlohmann::json* tower = stage(jt, "tower");
+  ASSERT_NE(tower, nullptr);
+  ASSERT_TRUE(tower->contains("baseline_ms")) << tower->dump();
+  EXPECT_EQ((*tower)["baseline_ms"]["n"], 4);
+  EXPECT_GT((*tower)["baseline_ms"]["min_ms"].get<double>(), 0.0);
+  EXPECT_FALSE(stage(jt, "decoder")->contains("baseline_ms"));
+  EXPECT_FALSE(stage(jt, "total")->contains("baseline_ms"));
+  EXPECT_EQ(jt["allocations_per_frame"].get<double>(), 0.0);
+  EXPECT_EQ(validate(path("kt.json")).exit_code, 0);
+#endif
 }
 
 TEST_F(BenchPipeline, VideoFramesAndPinning) {
