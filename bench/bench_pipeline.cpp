@@ -560,13 +560,12 @@ int run(const Args& a) {
   std::vector<char> cdr(kCdrFixed + kCdrPerDetection * static_cast<std::size_t>(dets.boxes.size()));
 #endif
   std::size_t cdr_len = 0;
-  const char* frame_id = "bench";
   auto publish_prep = [&](const Detections& d) noexcept {
 #ifdef ANOMNOVIC_BENCH_WITH_DDS
     timespec ts{};
     clock_gettime(CLOCK_REALTIME, &ts);
     cdr_len = write_detection2d_array(cdr.data(), cdr.size(), static_cast<std::int32_t>(ts.tv_sec),
-                                      static_cast<std::uint32_t>(ts.tv_nsec), frame_id, d);
+                                      static_cast<std::uint32_t>(ts.tv_nsec), "bench", d);
 #else
     (void)d;
 #endif
