@@ -213,10 +213,11 @@ FrameView view_of(const component::RgbImage& im) {
 constexpr std::size_t kCdrFixed = 1024;         // header, lengths, alignment
 constexpr std::size_t kCdrPerDetection = 1024;  // >= one Detection2D
 
-// The CDR of vision_msgs/Detection2DArray for `d` (class-agnostic: one hypothesis "object" per
-// box, identity pose, zero covariance), field by field as the DDS component's writer
-// (dds_node.cpp, Detection2DArrayOutType) writes it; returns the byte count, 0 if it does not
-// fit. No heap allocation.
+// The CDR of vision_msgs/Detection2DArray for `d` (one hypothesis per box: the classifier's noun
+// and detection_score for classified boxes, else "object" and the anomaly score; identity pose,
+// zero covariance), field by field as the DDS component's writer (dds_node.cpp,
+// Detection2DArrayOutType) writes it; returns the byte count, 0 if it does not fit. No heap
+// allocation.
 std::size_t write_detection2d_array(char* buf, std::size_t cap, std::int32_t sec,
                                     std::uint32_t nanosec, const char* frame_id,
                                     const Detections& d) noexcept {
@@ -236,9 +237,16 @@ std::size_t write_detection2d_array(char* buf, std::size_t cap, std::int32_t sec
     for (int i = 0; i < d.count; ++i) {
       const Box& b = d.boxes[static_cast<std::size_t>(i)];
       header();
+      const char* class_id = "object";
+      float score = b.score;
+      if (i < d.classified && d.classes[static_cast<std::size_t>(i)].count > 0) {
+        const component::NounResult& noun = d.classes[static_cast<std::size_t>(i)].best();
+        class_id = noun.noun;
+        score = component::detection_score(noun.score, b.score);
+      }
       ser.serialize(static_cast<std::uint32_t>(1));
-      ser.serialize("object");
-      ser.serialize(static_cast<double>(b.score));
+      ser.serialize(class_id);
+      ser.serialize(static_cast<double>(score));
       for (int k = 0; k < 6; ++k) ser.serialize(0.0);
       ser.serialize(1.0);
       ser.serializeArray(kZeroCovariance, 36);
@@ -273,6 +281,13 @@ std::string check_detection2d_array(char* buf, std::size_t len, const Detections
       const Box& b = d.boxes[static_cast<std::size_t>(i)];
       if (bb.size_x() != static_cast<double>(b.w) || bb.size_y() != static_cast<double>(b.h)) {
         return "detection " + std::to_string(i) + " decodes with another box size";
+      }
+      const auto& results = m.detections()[static_cast<std::size_t>(i)].results();
+      const std::string want = i < d.classified && d.classes[static_cast<std::size_t>(i)].count > 0
+                                   ? std::string(d.classes[static_cast<std::size_t>(i)].best().noun)
+                                   : std::string("object");
+      if (results.size() != 1 || results[0].hypothesis().class_id() != want) {
+        return "detection " + std::to_string(i) + " decodes without class_id '" + want + "'";
       }
     }
   } catch (const std::exception& e) {

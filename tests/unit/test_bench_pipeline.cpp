@@ -261,6 +261,10 @@ TEST_F(BenchPipeline, ClassifierStagesAreTimedWithoutAllocations) {
       run_command(kBench + " pipeline --model " + model_ + " --classifier " + path("cls") +
                   " --size 320x240 --frames 8 --warmup 2 --baseline none --json " + path("k.json"));
   ASSERT_EQ(r.exit_code, 0) << r.output;
+#ifdef ANOMNOVIC_BENCH_WITH_DDS
+  // Publish-prep's CDR carries the nouns as class_id (checked by decoding it).
+  EXPECT_NE(r.output.find("decodes with the generated type"), std::string::npos) << r.output;
+#endif
   const nlohmann::json j = read_json(path("k.json"));
   EXPECT_TRUE(j["config"]["classifier_configured"].get<bool>());
   for (const char* s : {"crops", "tower", "decoder"}) {
