@@ -235,6 +235,10 @@ if(ANOMNOVIC_WITH_TORCH)
   # Training side (issue 4): loss, schedules, pasting invariants, a resumable smoke run.
   anomnovic_add_test(test_mae_train unit training/test_mae_train.cpp)
   target_link_libraries(test_mae_train PRIVATE anomnovic_mae_train nlohmann_json::nlohmann_json)
+  # Demo classifier (issue 5): libtorch decoder vs runtime, learned BPE, resumable smoke run.
+  anomnovic_add_test(test_classifier_train training training/test_classifier_train.cpp)
+  target_link_libraries(test_classifier_train PRIVATE anomnovic_classifier_train
+    nlohmann_json::nlohmann_json)
 endif()
 
 # Synthetic workspace renderer (issue 4): camera model, table mask, GT boxes, the CLI.

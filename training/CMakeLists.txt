@@ -28,7 +28,7 @@ if(ANOMNOVIC_WITH_TORCH)
   target_compile_options(anomnovic_torch_mae PRIVATE ${ANOMNOVIC_WARNINGS})
   # libtorch CLIP image towers (open_clip and timm SigLIP): the tower golden tests' reference
   # and the bench's libtorch baseline.
-  add_library(anomnovic_torch_clip STATIC src/torch_clip.cpp)
+  add_library(anomnovic_torch_clip STATIC src/torch_clip.cpp src/torch_novic.cpp)
   target_include_directories(anomnovic_torch_clip PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
   target_link_libraries(anomnovic_torch_clip PUBLIC anomnovic::runtime ${TORCH_LIBRARIES}
     PRIVATE nlohmann_json::nlohmann_json)
@@ -38,6 +38,12 @@ if(ANOMNOVIC_WITH_TORCH)
   target_link_libraries(anomnovic_mae_train PUBLIC anomnovic_torch_mae anomnovic_workspace
     PRIVATE CLI11::CLI11 nlohmann_json::nlohmann_json)
   target_compile_options(anomnovic_mae_train PRIVATE ${ANOMNOVIC_WARNINGS})
+  # The demo NOVIC classifier (`anomnovic-train classifier`, `classifier-eval`).
+  add_library(anomnovic_classifier_train STATIC src/classifier_train.cpp
+    src/classifier_command.cpp)
+  target_link_libraries(anomnovic_classifier_train PUBLIC anomnovic_torch_clip anomnovic_workspace
+    anomnovic::component PRIVATE CLI11::CLI11 nlohmann_json::nlohmann_json)
+  target_compile_options(anomnovic_classifier_train PRIVATE ${ANOMNOVIC_WARNINGS})
 endif()
 
 add_executable(anomnovic-train ${_train_sources})
@@ -46,5 +52,5 @@ target_link_libraries(anomnovic-train PRIVATE anomnovic_workspace anomnovic::com
 target_compile_options(anomnovic-train PRIVATE ${ANOMNOVIC_WARNINGS})
 if(ANOMNOVIC_WITH_TORCH)
   target_compile_definitions(anomnovic-train PRIVATE ANOMNOVIC_TRAIN_WITH_TORCH=1)
-  target_link_libraries(anomnovic-train PRIVATE anomnovic_mae_train)
+  target_link_libraries(anomnovic-train PRIVATE anomnovic_mae_train anomnovic_classifier_train)
 endif()

@@ -212,9 +212,19 @@ runtime::Expected<std::unique_ptr<Classifier>> Classifier::configure(
       return runtime::make_error(Status::kInvalidArgument,
                                  tag + list.source + ": the class list is empty");
     }
-    const std::string vocab_path =
-        options.vocab_path.empty() ? dir + "/bpe_simple_vocab_16e6.txt.gz" : options.vocab_path;
-    auto tok = runtime::BpeTokenizer::load(vocab_path);
+    // A model with its own merges file (config.json "tokenizer": {"file", "num_merges"}, as
+    // anomnovic-train classifier writes) uses it by default; else open_clip's merges file.
+    std::string vocab_path = options.vocab_path;
+    int num_merges = runtime::BpeTokenizer::kOpenClipNumMerges;
+    if (vocab_path.empty()) {
+      std::ifstream in(config_path);
+      const nlohmann::json j = nlohmann::json::parse(in, nullptr, false);
+      const bool own = j.is_object() && j.contains("tokenizer") && j["tokenizer"].is_object();
+      vocab_path =
+          dir + "/" + (own ? j["tokenizer"].value("file", "") : "bpe_simple_vocab_16e6.txt.gz");
+      if (own) num_merges = j["tokenizer"].value("num_merges", -1);
+    }
+    auto tok = runtime::BpeTokenizer::load(vocab_path, num_merges);
     if (!tok) {
       return runtime::make_error(tok.error().code,
                                  tag + "tokenizer for the class list: " + tok.error().message);

@@ -57,8 +57,8 @@ cv::Matx33d perspective(double side, double scale, std::mt19937_64& rng) {
   return m;
 }
 
-// In-place brightness * b, contrast about the mean grey, saturation about the pixel's grey,
-// hue shift (turns). img: CV_32FC3 RGB in [0, 255].
+}  // namespace
+
 void jitter_colour(cv::Mat& img, double b, double c, double s, double hue_turns) {
   img *= b;
   cv::min(img, 255.0, img);
@@ -92,8 +92,6 @@ void jitter_colour(cv::Mat& img, double b, double c, double s, double hue_turns)
     img *= 255.0;
   }
 }
-
-}  // namespace
 
 std::string validate(const AugmentConfig& c) {
   auto bad = [](const char* field, double v, const char* expected) {

@@ -12,7 +12,9 @@ void usage(std::FILE* out) {
       "usage: anomnovic-train <command> [options]   (anomnovic-train <command> --help)\n"
       "  workspace   render synthetic workspace images, table masks and test scenes with COCO GT\n"
       "  mae         train the workspace MAE with object pasting (needs libtorch)\n"
-      "  localize    tune a trained MAE's localization thresholds on a validation set\n",
+      "  localize    tune a trained MAE's localization thresholds on a validation set\n"
+      "  classifier  train the demo NOVIC classifier (tower + decoder) on object crops\n"
+      "  classifier-eval  top-1/top-5 of a trained classifier through the runtime\n",
       out);
 }
 
@@ -36,6 +38,17 @@ int main(int argc, char** argv) {
 #else
     std::fputs("anomnovic-train mae: this build has no libtorch (ANOMNOVIC_WITH_TORCH=OFF)\n",
                stderr);
+    return 1;
+#endif
+  }
+  if (cmd == "classifier" || cmd == "classifier-eval") {
+#ifdef ANOMNOVIC_TRAIN_WITH_TORCH
+    return cmd == "classifier" ? anomnovic::training::classifier_main(argc - 1, argv + 1)
+                               : anomnovic::training::classifier_eval_main(argc - 1, argv + 1);
+#else
+    std::fprintf(stderr,
+                 "anomnovic-train %s: this build has no libtorch (ANOMNOVIC_WITH_TORCH=OFF)\n",
+                 cmd.c_str());
     return 1;
 #endif
   }

@@ -66,6 +66,10 @@ Sample make_sample(const cv::Mat& image, const cv::Mat& table_mask,
                    const std::vector<Sprite>& sprites, const AugmentConfig& cfg,
                    std::mt19937_64& rng);
 
+// In-place brightness * b, contrast about the mean grey, saturation about the pixel's grey,
+// hue shift (turns). img: CV_32FC3 RGB in [0, 255].
+void jitter_colour(cv::Mat& img, double b, double c, double s, double hue_turns);
+
 // Pastes one RGBA sprite (R,G,B,A) into `dst` (CV_8UC3 RGB) with alpha multiplied by
 // `clip` (CV_8UC1 0/255), centred at `centre`, scaled to `size` (w, h) and rotated by
 // `angle_deg`; ORs the pixels with effective alpha > 0.5 into `mask`. Returns the number of

@@ -16,4 +16,9 @@ int localize_main(int argc, char** argv);
 // libtorch (ANOMNOVIC_TRAIN_WITH_TORCH).
 int mae_main(int argc, char** argv);
 
+// `anomnovic-train classifier ...` / `classifier-eval ...`: the demo NOVIC classifier
+// (classifier_train.hpp, docs/training.md). Only with libtorch.
+int classifier_main(int argc, char** argv);
+int classifier_eval_main(int argc, char** argv);
+
 }  // namespace anomnovic::training
