@@ -220,7 +220,8 @@ if(ANOMNOVIC_WITH_DDS)
   if(ANOMNOVIC_BUILD_BENCH)
     anomnovic_add_test(test_bench_dds dds dds/test_bench_dds.cpp)
     target_link_libraries(test_bench_dds PRIVATE nlohmann_json::nlohmann_json)
-    target_compile_definitions(test_bench_dds PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+    target_compile_definitions(test_bench_dds PRIVATE ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>"
+      ANOMNOVIC_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
     add_dependencies(test_bench_dds anomnovic anomnovic-bench)
   endif()
   # CycloneDDS interop (only where Cyclone DDS and idlc are installed: idl/cyclone/).

@@ -1,7 +1,9 @@
 // `anomnovic bench dds` (bench/bench_dds.cpp) end to end, short: a tiny random MAE, synthesized
 // 96x72 frames, `anomnovic play` as a separate process on UDP loopback. The run completes, every
 // phase x variant received frames, the JSON has the documented fields (counts, percentiles from
-// the histogram, calibration, machine facts, SCHED_FIFO status) and the plots are written;
+// the histogram, calibration, machine facts, SCHED_FIFO status), the JSON validates against
+// bench/schema/bench_dds.schema.json (python3 jsonschema) and the schema rejects a report without
+// a required field, and the plots are written;
 // --fail-over-budget exits 3 with a budget no frame can meet and 2 without a budget. Domain 223
 // (the bench's topics carry its process id).
 #include <gtest/gtest.h>
@@ -20,6 +22,9 @@ namespace {
 
 namespace fs = std::filesystem;
 
+const std::string kSchema =
+    std::string(ANOMNOVIC_SOURCE_DIR) + "/bench/schema/bench_dds.schema.json";
+
 void check_runs(const nlohmann::json& j, const std::string& output);
 
 class BenchDdsTest : public ::testing::Test {
@@ -31,6 +36,18 @@ class BenchDdsTest : public ::testing::Test {
                                                      dir_ + "/model", 9));
   }
   void TearDown() override { fs::remove_all(dir_); }
+  // Validates a JSON file against the schema with python3 jsonschema; exit code 0 = valid.
+  anomnovic::testing::RunResult validate(const std::string& json_path) const {
+    const std::string py = dir_ + "/validate.py";
+    std::ofstream(py) << "import json, sys, jsonschema\n"
+                         "schema = json.load(open(sys.argv[1]))\n"
+                         "jsonschema.Draft202012Validator.check_schema(schema)\n"
+                         "jsonschema.validate(json.load(open(sys.argv[2])), schema,\n"
+                         "                    cls=jsonschema.Draft202012Validator)\n"
+                         "print('valid')\n";
+    return anomnovic::testing::run_command("/usr/bin/python3 " + py + " " + kSchema + " " +
+                                           json_path);
+  }
   std::string bench(const std::string& args) const {
     return std::string(ANOMNOVIC_CLI_PATH) + " bench dds --model " + dir_ +
            "/model --size 96x72 --domain 223 " + args;
@@ -59,6 +76,21 @@ TEST_F(BenchDdsTest, ShortRunReceivesFramesAndWritesJsonAndPlots) {
   EXPECT_EQ(j["runs"][1]["phase"], "overload");
   EXPECT_EQ(j["runs"][1]["rate_hz"], j["calibration"]["overload_rate_hz"]);
   check_runs(j, r.output);
+  const auto v = validate(dir_ + "/dds.json");
+  EXPECT_EQ(v.exit_code, 0) << v.output;
+  // The schema can fail: without a phase's p99, or with a negative count, it does not validate.
+  nlohmann::json bad = j;
+  bad["runs"][1]["latency_ms"].erase("p99_ms");
+  std::ofstream(dir_ + "/bad.json") << bad.dump();
+  const auto vb = validate(dir_ + "/bad.json");
+  EXPECT_NE(vb.exit_code, 0) << vb.output;
+  EXPECT_NE(vb.output.find("'p99_ms' is a required property"), std::string::npos) << vb.output;
+  nlohmann::json bad2 = j;
+  bad2["runs"][0]["frames_dropped"] = -1;
+  std::ofstream(dir_ + "/bad2.json") << bad2.dump();
+  const auto vb2 = validate(dir_ + "/bad2.json");
+  EXPECT_NE(vb2.exit_code, 0) << vb2.output;
+  EXPECT_NE(vb2.output.find("frames_dropped"), std::string::npos) << vb2.output;
   for (const char* f : {"dds-nominal-plain-histogram.png", "dds-overload-plain-histogram.png",
                         "dds-nominal-timeline.png", "dds-overload-timeline.png"}) {
     EXPECT_GT(fs::file_size(fs::path(dir_) / "plots" / f), 1000u) << f;
@@ -123,6 +155,22 @@ TEST_F(BenchDdsTest, PinnedFifoAndFailOverBudget) {
   EXPECT_EQ(j["budget"]["over_budget"], true);
   EXPECT_EQ(j["budget"]["nominal_p99_ms"], j["runs"][0]["latency_ms"]["p99_ms"]);
   EXPECT_TRUE(j["runs"][0]["degraded_seen"].is_boolean());
+  // calibration null, the pinned+fifo run's sched_fifo "on (priority 50)" or "unavailable: ...".
+  const auto v = validate(dir_ + "/over.json");
+  EXPECT_EQ(v.exit_code, 0) << v.output;
+  // Whichever SCHED_FIFO case this machine gave, the other one validates too; others do not.
+  nlohmann::json other = j;
+  const std::string fifo = j["runs"][0]["sched_fifo"];
+  other["runs"][0]["sched_fifo"] =
+      fifo.rfind("on (", 0) == 0 ? "unavailable: not permitted" : "on (priority 50)";
+  std::ofstream(dir_ + "/other.json") << other.dump();
+  const auto vo = validate(dir_ + "/other.json");
+  EXPECT_EQ(vo.exit_code, 0) << vo.output;
+  other["runs"][0]["sched_fifo"] = "sometimes";
+  std::ofstream(dir_ + "/other.json") << other.dump();
+  const auto vs = validate(dir_ + "/other.json");
+  EXPECT_NE(vs.exit_code, 0) << vs.output;
+  EXPECT_NE(vs.output.find("sched_fifo"), std::string::npos) << vs.output;
   const auto none = anomnovic::testing::run_command(bench("--fail-over-budget"));
   EXPECT_EQ(none.exit_code, 2) << none.output;
   EXPECT_NE(none.output.find("--fail-over-budget: no budget"), std::string::npos) << none.output;
