@@ -57,7 +57,7 @@ class BenchDdsTest : public ::testing::Test {
 
 TEST_F(BenchDdsTest, ShortRunReceivesFramesAndWritesJsonAndPlots) {
   const auto r = anomnovic::testing::run_command(
-      bench("--variants plain --rate 20 --duration 0.5 --calibration 0.3 --max-rate 60 --json " +
+      bench("--variants plain --rate 20 --duration 1 --calibration 1 --max-rate 60 --json " +
             dir_ + "/dds.json --plots " + dir_ + "/plots"));
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("p99.9 ms"), std::string::npos) << r.output;  // the table
