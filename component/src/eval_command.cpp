@@ -148,7 +148,7 @@ int run_eval_command(const EvalCommandArgs& a, std::FILE* out, std::FILE* err) {
     std::fprintf(err, "anomnovic eval: %s\n", dets.error().message.c_str());
     return 1;
   }
-  if (a.by_noun) {
+  if (!a.by_id) {
     for (CocoDetection& d : *dets) {
       if (!d.noun.empty()) d.category_id.reset();
     }
@@ -247,9 +247,10 @@ void add_eval_command(CLI::App* app, int* exit_code) {
   cmd->add_option("--wordnet", args->wordnet,
                   "WordNet data.noun for synonym noun matching (e.g. "
                   "/usr/share/wordnet/data.noun from wordnet-base)");
-  cmd->add_flag("--by-noun", args->by_noun,
-                "Match detections that carry a noun by the noun only, ignoring their category_id "
-                "(prompt-free `detect --classifier` output: its ids index the model's noun list)");
+  cmd->add_flag("--by-id", args->by_id,
+                "Take the category_id of detections that also carry a noun (default: a noun is "
+                "matched to the GT names and its category_id ignored, since `detect "
+                "--classifier` ids index the model's noun list or the --classes file, not the GT)");
   cmd->add_option("--json", args->json_out, "Write the stats and per-category AP as JSON");
   cmd->add_option("--plots", args->plots_dir, "Write precision-recall plots (PNG) to DIR");
   cmd->callback([args, exit_code]() { *exit_code = run_eval_command(*args, stdout, stderr); });

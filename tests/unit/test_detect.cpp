@@ -355,8 +355,8 @@ TEST_F(DetectTest, ClassifierWritesNounsThatEvalMatches) {
     EXPECT_DOUBLE_EQ(e.at("stats").at("AP50").get<double>(), 1.0) << e.dump();
   }
   // Prompt-free output: its category_id indexes the model's noun list. A GT whose category with
-  // that id has another name, and whose category named by the noun has the next id: plain eval
-  // takes the id (wrong class, AP50 < 1), --by-noun matches the noun (AP50 1).
+  // that id has another name, and whose category named by the noun has the next id: eval
+  // matches the noun (AP50 1), --by-id takes the id (wrong class, AP50 < 1).
   const nlohmann::json f0 = best_of(free);
   const int fc = f0.at("category_id");
   gt["categories"] = {{{"id", fc}, {"name", "zz not a noun"}},
@@ -364,8 +364,8 @@ TEST_F(DetectTest, ClassifierWritesNounsThatEvalMatches) {
   gt["annotations"][0]["category_id"] = fc + 1;
   gt["annotations"][0]["bbox"] = f0.at("bbox");
   std::ofstream(dir_ + "/gt2.json") << gt.dump();
-  for (const bool by_noun : {false, true}) {
-    r = run_cli(std::string("eval ") + (by_noun ? "--by-noun " : "") + "--gt " + dir_ +
+  for (const bool by_noun : {true, false}) {
+    r = run_cli(std::string("eval ") + (by_noun ? "" : "--by-id ") + "--gt " + dir_ +
                 "/gt2.json --dets " + dir_ + "/out/free.json --json " + dir_ + "/eval2.json");
     ASSERT_EQ(r.exit_code, 0) << r.output;
     std::ifstream ef(dir_ + "/eval2.json");

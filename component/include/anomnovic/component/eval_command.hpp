@@ -24,10 +24,10 @@ struct EvalCommandArgs {
   bool class_agnostic = false;
   std::string wordnet;  // empty: exact-name noun matching only
   bool cci = false;     // also correct/close/incorrect noun accuracy (evaluate_cci)
-  // Ignore the category_id of detections that carry a noun (map them by noun): for
-  // `anomnovic detect --classifier` prompt-free output, whose category_id indexes the model's
-  // noun list, not the GT categories.
-  bool by_noun = false;
+  // Keep the category_id of detections that also carry a noun. Default (false): such a
+  // detection is mapped by its noun, because `anomnovic detect --classifier` ids index the
+  // model's noun list (prompt-free) or the --classes file (prompted), not the GT categories.
+  bool by_id = false;
   std::string json_out;
   std::string plots_dir;
 };
