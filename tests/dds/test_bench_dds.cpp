@@ -57,8 +57,8 @@ class BenchDdsTest : public ::testing::Test {
 
 TEST_F(BenchDdsTest, ShortRunReceivesFramesAndWritesJsonAndPlots) {
   const auto r = anomnovic::testing::run_command(
-      bench("--variants plain --rate 20 --duration 1 --calibration 1 --max-rate 60 --json " +
-            dir_ + "/dds.json --plots " + dir_ + "/plots"));
+      bench("--variants plain --rate 20 --duration 1 --calibration 1 --max-rate 60 --json " + dir_ +
+            "/dds.json --plots " + dir_ + "/plots"));
   ASSERT_EQ(r.exit_code, 0) << r.output;
   EXPECT_NE(r.output.find("p99.9 ms"), std::string::npos) << r.output;  // the table
   std::ifstream in(dir_ + "/dds.json");
