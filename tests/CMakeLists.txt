@@ -240,6 +240,15 @@ if(ANOMNOVIC_WITH_TORCH)
   anomnovic_add_test(test_classifier_train training training/test_classifier_train.cpp)
   target_link_libraries(test_classifier_train PRIVATE anomnovic_classifier_train
     nlohmann_json::nlohmann_json)
+  # The shipped demo classifier; floors from models/demo-classifier-s/MODEL_CARD.md (seed 777
+  # measured top-5 0.727 seen objects / 0.102 held-out images; an untrained model scores ~0).
+  anomnovic_add_test(test_shipped_classifier model training/test_shipped_classifier.cpp)
+  target_link_libraries(test_shipped_classifier PRIVATE anomnovic_classifier_train
+    nlohmann_json::nlohmann_json)
+  target_compile_definitions(test_shipped_classifier PRIVATE
+    ANOMNOVIC_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/demo-classifier-s"
+    ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
+    ANOMNOVIC_MIN_SEEN_TOP5=0.55 ANOMNOVIC_MIN_HELDOUT_TOP5=0.03)
 endif()
 
 # Synthetic workspace renderer (issue 4): camera model, table mask, GT boxes, the CLI.
