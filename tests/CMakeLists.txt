@@ -248,7 +248,9 @@ if(ANOMNOVIC_WITH_TORCH)
   target_compile_definitions(test_shipped_classifier PRIVATE
     ANOMNOVIC_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/demo-classifier-s"
     ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
-    ANOMNOVIC_MIN_SEEN_TOP5=0.55 ANOMNOVIC_MIN_HELDOUT_TOP5=0.03)
+    ANOMNOVIC_MIN_SEEN_TOP5=0.55 ANOMNOVIC_MIN_HELDOUT_TOP5=0.03
+    ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+  add_dependencies(test_shipped_classifier anomnovic)
 endif()
 
 # Synthetic workspace renderer (issue 4): camera model, table mask, GT boxes, the CLI.

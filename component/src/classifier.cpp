@@ -25,8 +25,8 @@ std::string trim(const std::string& s) {
   return s.substr(b, e - b + 1);
 }
 
-// target_config.compact_unmap of config.json as a CLIP id -> compact id map (entry 0, the end
-// token, is left out).
+}  // namespace
+
 runtime::Expected<std::unordered_map<int, int>> read_compact_map(const std::string& path,
                                                                  int vocab_size) {
   std::ifstream in(path);
@@ -63,6 +63,20 @@ runtime::Expected<std::unordered_map<int, int>> read_compact_map(const std::stri
   }
   return map;
 }
+
+ModelTokenizerFile model_tokenizer_file(const std::string& dir) {
+  ModelTokenizerFile f{dir + "/bpe_simple_vocab_16e6.txt.gz",
+                       runtime::BpeTokenizer::kOpenClipNumMerges};
+  std::ifstream in(dir + "/config.json");
+  const nlohmann::json j = nlohmann::json::parse(in, nullptr, false);
+  if (j.is_object() && j.contains("tokenizer") && j["tokenizer"].is_object()) {
+    f.path = dir + "/" + j["tokenizer"].value("file", "");
+    f.num_merges = j["tokenizer"].value("num_merges", -1);
+  }
+  return f;
+}
+
+namespace {
 
 std::string class_where(const ClassList& list, std::size_t i) {
   if (i < list.lines.size()) return list.source + ":" + std::to_string(list.lines[i]);
@@ -217,12 +231,9 @@ runtime::Expected<std::unique_ptr<Classifier>> Classifier::configure(
     std::string vocab_path = options.vocab_path;
     int num_merges = runtime::BpeTokenizer::kOpenClipNumMerges;
     if (vocab_path.empty()) {
-      std::ifstream in(config_path);
-      const nlohmann::json j = nlohmann::json::parse(in, nullptr, false);
-      const bool own = j.is_object() && j.contains("tokenizer") && j["tokenizer"].is_object();
-      vocab_path =
-          dir + "/" + (own ? j["tokenizer"].value("file", "") : "bpe_simple_vocab_16e6.txt.gz");
-      if (own) num_merges = j["tokenizer"].value("num_merges", -1);
+      const ModelTokenizerFile f = model_tokenizer_file(dir);
+      vocab_path = f.path;
+      num_merges = f.num_merges;
     }
     auto tok = runtime::BpeTokenizer::load(vocab_path, num_merges);
     if (!tok) {

@@ -6,11 +6,11 @@
 // - prompt-free (no --classes): the model's own noun list (config.json vocab.nouns /
 //   vocab.compact_tokens);
 // - prompted (--classes FILE, one class name per line, blank lines ignored): each name is
-//   tokenized with the CLIP BPE tokenizer (--vocab, default DIR/bpe_simple_vocab_16e6.txt.gz) and
-//   its CLIP ids mapped to compact ids through config.json target_config.compact_unmap (compact
-//   id -> CLIP id; entry 0 is the end token). A name with a token the model does not know (or
-//   too long for Cmax) is reported on stderr and skipped, as NOVIC does; no usable name is an
-//   error.
+//   tokenized with the CLIP BPE tokenizer (--vocab, default the model's own merges file named by
+//   config.json "tokenizer", else DIR/bpe_simple_vocab_16e6.txt.gz) and its CLIP ids mapped to
+//   compact ids through config.json target_config.compact_unmap (compact id -> CLIP id; entry 0 is
+//   the end token). A name with a token the model does not know (or too long for Cmax) is reported
+//   on stderr and skipped, as NOVIC does; no usable name is an error.
 // Modes: p = beam search, guide mask after the log-softmax (NOVIC's default); r = renormalised
 // over the allowed tokens; greedy = mode p with K = 1. Beams with score -inf (fewer guide
 // continuations than K) are not reported.
@@ -24,6 +24,7 @@
 #include <nlohmann/json.hpp>
 #include <unordered_map>
 
+#include "anomnovic/component/classifier.hpp"
 #include "anomnovic/component/cli.hpp"
 #include "anomnovic/runtime/bpe_tokenizer.hpp"
 #include "anomnovic/runtime/novic_decoder.hpp"
@@ -46,44 +47,6 @@ struct InferDecoderArgs {
 int fail(const std::string& message) {
   std::fprintf(stderr, "anomnovic infer decoder: %s\n", message.c_str());
   return 1;
-}
-
-// target_config.compact_unmap of config.json as a CLIP id -> compact id map.
-runtime::Expected<std::unordered_map<int, int>> read_compact_map(const std::string& path,
-                                                                 int vocab_size) {
-  std::ifstream in(path);
-  if (!in) return runtime::make_error(runtime::Status::kIoError, path + ": cannot open");
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(in);
-  } catch (const std::exception& e) {
-    return runtime::make_error(runtime::Status::kParseError, path + ": invalid JSON: " + e.what());
-  }
-  const auto tc = j.find("target_config");
-  if (tc == j.end() || !tc->is_object() || !tc->contains("compact_unmap") ||
-      !(*tc)["compact_unmap"].is_array()) {
-    return runtime::make_error(
-        runtime::Status::kNotFound,
-        path + ": target_config.compact_unmap (array) is required for --classes");
-  }
-  const auto& unmap = (*tc)["compact_unmap"];
-  if (static_cast<int>(unmap.size()) != vocab_size) {
-    return runtime::make_error(runtime::Status::kShapeMismatch,
-                               path + ": target_config.compact_unmap: expected " +
-                                   std::to_string(vocab_size) + " entries (vocab_size), got " +
-                                   std::to_string(unmap.size()));
-  }
-  std::unordered_map<int, int> map;
-  for (int c = 1; c < vocab_size; ++c) {  // entry 0 is the end token
-    const auto& v = unmap[static_cast<std::size_t>(c)];
-    if (!v.is_number_integer()) {
-      return runtime::make_error(
-          runtime::Status::kParseError,
-          path + ": target_config.compact_unmap[" + std::to_string(c) + "]: expected an integer");
-    }
-    map.emplace(v.get<int>(), c);
-  }
-  return map;
 }
 
 std::string trim(const std::string& s) {
@@ -138,9 +101,10 @@ int infer_decoder(const InferDecoderArgs& a) {
   } else {
     std::ifstream in(a.classes);
     if (!in) return fail(a.classes + ": cannot open class list");
-    const std::string vocab_path =
-        a.vocab.empty() ? a.model + "/bpe_simple_vocab_16e6.txt.gz" : a.vocab;
-    auto tok = runtime::BpeTokenizer::load(vocab_path);
+    // --vocab, else the model's own merges file when its config.json names one, else open_clip's.
+    ModelTokenizerFile tf = model_tokenizer_file(a.model);
+    if (!a.vocab.empty()) tf = {a.vocab, runtime::BpeTokenizer::kOpenClipNumMerges};
+    auto tok = runtime::BpeTokenizer::load(tf.path, tf.num_merges);
     if (!tok) return fail(tok.error().message);
     auto map = read_compact_map(config_path, cfg->vocab_size);
     if (!map) return fail(map.error().message);

@@ -34,6 +34,7 @@
 #include <memory>
 #include <optional>
 #include <string>
+#include <unordered_map>
 #include <vector>
 
 #include "anomnovic/component/crops.hpp"
@@ -90,6 +91,20 @@ struct ClassList {
 // One class name per line, surrounding whitespace trimmed, blank lines skipped. Errors: the file
 // cannot be read. (Empty lists and duplicates are reported by Classifier::configure.)
 runtime::Expected<ClassList> load_class_list(const std::string& path);
+
+// target_config.compact_unmap of a model's config.json as a CLIP id -> compact id map (entry 0,
+// the end token, left out). Errors name the file and field.
+runtime::Expected<std::unordered_map<int, int>> read_compact_map(const std::string& config_path,
+                                                                 int vocab_size);
+
+// The merges file class lists are tokenized with for the model in `dir`: the model's own
+// (config.json "tokenizer": {"file", "num_merges"}, as anomnovic-train classifier writes), else
+// open_clip's DIR/bpe_simple_vocab_16e6.txt.gz with its merge count.
+struct ModelTokenizerFile {
+  std::string path;
+  int num_merges = 0;
+};
+ModelTokenizerFile model_tokenizer_file(const std::string& dir);
 
 struct ClassifierOptions {
   int max_crops = 8;  // crops per classify() = the tower's and the decoder's batch
