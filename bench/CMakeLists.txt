@@ -5,6 +5,9 @@ find_library(OPENBLAS_LIBRARY NAMES openblas REQUIRED)
 find_path(OPENBLAS_INCLUDE_DIR NAMES cblas.h PATH_SUFFIXES openblas REQUIRED)
 
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
+if(ANOMNOVIC_BUILD_TESTS)
+  find_package(GTest REQUIRED)  # imported targets are per directory: the bench tests below need it
+endif()
 
 # The output format every bench shares (report.hpp): statistics, machine facts, table, JSON,
 # PNG plots.
@@ -90,7 +93,6 @@ if(_anomnovic_ort_include)
   set(ANOMNOVIC_ORT_LIBRARY "${PROJECT_SOURCE_DIR}/third_party/onnxruntime/lib/libonnxruntime.so.1"
     CACHE FILEPATH "libonnxruntime for test_ort_baseline")
   if(ANOMNOVIC_BUILD_TESTS AND COMMAND anomnovic_add_test)
-    find_package(GTest REQUIRED)  # imported targets are per directory
     include(GoogleTest)
     anomnovic_add_test(test_ort_baseline golden
       ${PROJECT_SOURCE_DIR}/tests/golden/test_ort_baseline.cpp ort_baseline.cpp)
