@@ -30,6 +30,7 @@ add_executable(anomnovic-bench
   ort_baseline.cpp
   bench_pipeline.cpp
   torch_baseline.cpp
+  torch_decoder.cpp  # NOVIC decoder in libtorch (bench tower --decoder, bench pipeline)
   ${PROJECT_SOURCE_DIR}/tests/support/alloc_counter.cpp  # heap calls per frame (bench pipeline)
 )
 target_include_directories(anomnovic-bench PRIVATE ${CMAKE_CURRENT_SOURCE_DIR}

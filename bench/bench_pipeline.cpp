@@ -56,6 +56,7 @@
 
 #include "anomnovic/runtime/safetensors.hpp"
 #include "anomnovic/training/torch_clip.hpp"
+#include "torch_decoder.hpp"
 #endif
 
 namespace anomnovic::bench {
@@ -370,11 +371,20 @@ struct TorchPipeline {
   int size = 0;
   cv::Mat resized;
   Detections dets;
-  // With a classifier: the image tower (training/torch_clip) on the tower's own weights, run on
-  // the crops our Cropper made for the same frame.
+  // With a classifier: crops by our Cropper (same code and config as the classifier's) on our
+  // boxes of the same frame, the image tower (training/torch_clip) on the tower's own weights,
+  // and NOVIC's beam search in libtorch (torch_decoder.hpp) on the decoder's weights and the
+  // classifier's guide trie, fed the libtorch tower's embeddings.
   bool tower = false;
   runtime::ClipTowerConfig tower_cfg;
   training::TowerWeights tower_w;
+  std::optional<component::Cropper> cropper;
+  std::vector<float> crops;           // [max_crops][3][S][S]
+  std::optional<TorchNovic> decoder;  // unset: no decoder baseline (decoder_note says why)
+  std::string decoder_note;
+  const runtime::TokenTrie* trie = nullptr;
+  int beam = 0;
+  std::vector<int> top1;  // guide target of the top beam per crop of the last classify
 };
 
 runtime::Expected<std::unique_ptr<TorchPipeline>> make_torch_pipeline(const Pipeline& p) {
@@ -400,19 +410,63 @@ runtime::Expected<std::unique_ptr<TorchPipeline>> make_torch_pipeline(const Pipe
     if (!w) return runtime::make_error(w.error().code, file + ": " + w.error().message);
     t->tower_w = std::move(*w);
     t->tower = true;
+    const component::Classifier& cls = *p.classifier();
+    const component::ClassifierOptions& o = cls.options();
+    component::CropConfig cc = o.crop;  // as Classifier::configure sets up its Cropper
+    cc.mean = t->tower_cfg.input_mean;
+    cc.std = t->tower_cfg.input_std;
+    cc.max_frame_width = o.max_frame_width;
+    cc.max_frame_height = o.max_frame_height;
+    auto cr = component::Cropper::configure(cc, cls.max_crops(), t->tower_cfg.image_size);
+    if (!cr) return cr.error();
+    t->cropper.emplace(std::move(*cr));
+    const int s = t->tower_cfg.image_size;
+    t->crops.resize(static_cast<std::size_t>(cls.max_crops()) * 3 * s * s);
+    if (o.mode == component::ClassifierMode::kRenorm || o.temperature != 1.0f) {
+      t->decoder_note = "the libtorch beam search implements guide 'p' at temperature 1 only";
+    } else {
+      const std::string dfile = p.config().classifier_dir + "/model.safetensors";
+      auto dst = runtime::SafeTensors::open(dfile);
+      if (!dst) return dst.error();
+      auto d = TorchNovic::load(cls.decoder_config(), *dst);
+      if (!d) return runtime::make_error(d.error().code, dfile + ": " + d.error().message);
+      t->decoder.emplace(std::move(*d));
+      t->trie = &cls.guide_trie();
+      t->beam = o.mode == component::ClassifierMode::kGreedy ? 1 : o.beam;
+    }
   }
   return t;
 }
 
-// The libtorch tower on n crops ([n][3][S][S], normalised); returns ms.
-double run_torch_tower(TorchPipeline& t, float* crops, int n) {
+struct TorchClassTimes {
+  double crops = 0, tower = 0, decoder = 0;
+};
+
+// The classifier baseline on boxes[0 .. min(count, max_crops)) of `im`: our Cropper, the
+// libtorch tower, the libtorch beam search (when t.decoder); t.top1 gets the top-1 targets.
+TorchClassTimes run_torch_classifier(TorchPipeline& t, const component::RgbImage& im,
+                                     const Box* boxes, int count) {
   torch::NoGradGuard no_grad;
-  const int s = t.tower_cfg.image_size;
+  TorchClassTimes r;
+  t.top1.clear();
+  const int n = std::min(count, t.cropper->max_batch());
+  if (n <= 0) return r;
   const auto t0 = Clock::now();
-  const torch::Tensor x = torch::from_blob(crops, {n, 3, s, s}, torch::kFloat32);
-  const torch::Tensor e = training::torch_tower_forward(t.tower_cfg, t.tower_w, x);
-  (void)e;
-  return ms_between(t0, Clock::now());
+  const int made = t.cropper->run(im.pixels.data(), im.width, im.height, boxes, n, t.crops.data());
+  const auto t1 = Clock::now();
+  if (made != n) return r;
+  const int s = t.tower_cfg.image_size;
+  const torch::Tensor x = torch::from_blob(t.crops.data(), {n, 3, s, s}, torch::kFloat32);
+  const torch::Tensor e = training::torch_tower_forward(t.tower_cfg, t.tower_w, x).contiguous();
+  const auto t2 = Clock::now();
+  r.crops = ms_between(t0, t1);
+  r.tower = ms_between(t1, t2);
+  if (t.decoder) {
+    const std::vector<std::vector<int>> best = t.decoder->beam_search(e, t.beam, *t.trie);
+    r.decoder = ms_between(t2, Clock::now());
+    for (const std::vector<int>& seq : best) t.top1.push_back(trie_target(*t.trie, seq));
+  }
+  return r;
 }
 
 struct TorchTimes {
@@ -598,7 +652,9 @@ int run(const Args& a) {
   }
 #ifdef ANOMNOVIC_BENCH_WITH_TORCH
   for (int i = 0; with_torch && i < std::max(1, a.warmup / 2); ++i) {
-    run_torch(*tp, fs.frames[static_cast<std::size_t>(i) % nf]);
+    const component::RgbImage& im = fs.frames[static_cast<std::size_t>(i) % nf];
+    run_torch(*tp, im);
+    if (tp->tower) run_torch_classifier(*tp, im, tp->dets.boxes.data(), tp->dets.count);
   }
 #endif
 
@@ -625,16 +681,14 @@ int run(const Args& a) {
   std::vector<std::vector<Box>> block_boxes(static_cast<std::size_t>(a.block),
                                             std::vector<Box>(dets.boxes.size()));
   std::vector<int> block_counts(static_cast<std::size_t>(a.block), 0);
-  // With a classifier and the baseline: our crops of the block's frames (the tower's input).
+  // With a classifier: our top-1 guide target per classified box of the block's frames (-1: no
+  // noun), compared with the libtorch decoder's.
   const component::Classifier* cls = p.classifier();
-  std::size_t crop_floats = 0;
-  if (cls != nullptr && with_torch) {
-    const int cs = cls->tower_config().image_size;
-    crop_floats = static_cast<std::size_t>(cls->max_crops()) * 3 * cs * cs;
-  }
-  std::vector<std::vector<float>> block_crops(static_cast<std::size_t>(a.block),
-                                              std::vector<float>(crop_floats));
+  const std::size_t max_crops = cls != nullptr ? static_cast<std::size_t>(cls->max_crops()) : 0;
+  std::vector<std::vector<int>> block_top1(static_cast<std::size_t>(a.block),
+                                           std::vector<int>(max_crops, -1));
   std::vector<int> block_ncrops(static_cast<std::size_t>(a.block), 0);
+  long long top1_compared = 0, top1_same = 0;
   std::vector<char> used;
   long long match_ours = 0, match_theirs = 0, matched = 0, frames_compared = 0,
             frames_identical_count = 0;
@@ -677,11 +731,12 @@ int run(const Args& a) {
       std::copy(dets.boxes.begin(), dets.boxes.end(),
                 block_boxes[static_cast<std::size_t>(k)].begin());
       block_counts[static_cast<std::size_t>(k)] = dets.count;
-      if (crop_floats > 0) {
-        const std::size_t m = crop_floats / static_cast<std::size_t>(cls->max_crops()) *
-                              static_cast<std::size_t>(dets.classified);
-        std::copy(cls->tower_input(), cls->tower_input() + m,
-                  block_crops[static_cast<std::size_t>(k)].begin());
+      if (max_crops > 0) {
+        std::vector<int>& top = block_top1[static_cast<std::size_t>(k)];
+        for (int i = 0; i < dets.classified; ++i) {
+          const component::CropClass& c = dets.classes[static_cast<std::size_t>(i)];
+          top[static_cast<std::size_t>(i)] = c.count > 0 ? c.best().index : -1;
+        }
         block_ncrops[static_cast<std::size_t>(k)] = dets.classified;
       }
     }
@@ -695,12 +750,25 @@ int run(const Args& a) {
       theirs[kMae].push_back(tt.mae);
       theirs[kLoc].push_back(tt.localize);
       if (tp->tower) {
+        // On our boxes (the same crops as ours), so the stages compare like for like.
         const int nc = block_ncrops[static_cast<std::size_t>(k)];
-        theirs[kTower].push_back(
-            nc > 0 ? run_torch_tower(*tp, block_crops[static_cast<std::size_t>(k)].data(), nc)
-                   : 0.0);
+        const TorchClassTimes ct =
+            run_torch_classifier(*tp, fs.frames[(first + static_cast<std::size_t>(k)) % nf],
+                                 block_boxes[static_cast<std::size_t>(k)].data(), nc);
+        theirs[kCrops].push_back(ct.crops);
+        theirs[kTower].push_back(ct.tower);
+        if (tp->decoder) {
+          theirs[kDecoder].push_back(ct.decoder);
+          theirs[kTotal].push_back(tt.total + ct.crops + ct.tower + ct.decoder);
+          const std::vector<int>& ot = block_top1[static_cast<std::size_t>(k)];
+          for (int i = 0; i < nc && i < static_cast<int>(tp->top1.size()); ++i) {
+            ++top1_compared;
+            top1_same += ot[static_cast<std::size_t>(i)] >= 0 &&
+                         ot[static_cast<std::size_t>(i)] == tp->top1[static_cast<std::size_t>(i)];
+          }
+        }
       } else {
-        theirs[kTotal].push_back(tt.total);  // with a classifier the totals are not comparable
+        theirs[kTotal].push_back(tt.total);
       }
       const int no = block_counts[static_cast<std::size_t>(k)], nt = tp->dets.count;
       const int m = match_boxes(block_boxes[static_cast<std::size_t>(k)].data(), no,
@@ -737,11 +805,19 @@ int run(const Args& a) {
   const double allocs_per_frame = static_cast<double>(allocs) / static_cast<double>(n);
   const double boxes_mean = summarize(boxes_per_frame).mean;
   std::printf("\n");
-  print_stage_table(stdout,
-                    with_torch ? "per stage, ms (base = libtorch: OpenCV resize + torch "
-                                 "normalise, TorchMae, our localizer on its output)"
-                               : "per stage, ms",
-                    rows);
+  std::string table_note = "per stage, ms";
+  if (with_torch) {
+    table_note +=
+        " (base = libtorch: OpenCV resize + torch normalise, TorchMae, our localizer on its "
+        "output";
+    if (classifier) {
+      table_note +=
+          "; crops: our Cropper on our boxes (same code, reused by the baseline); tower: "
+          "torch_clip; decoder: NOVIC's beam search in libtorch, full recompute per step";
+    }
+    table_note += ")";
+  }
+  print_stage_table(stdout, table_note.c_str(), rows);
   std::printf("\nframes/s: %.1f (%zu frames, %.1f boxes/frame)\n", fps, n, boxes_mean);
   std::printf("heap allocations per frame (all threads, process + publish-prep): %.3f (%llu)\n",
               allocs_per_frame, static_cast<unsigned long long>(allocs));
@@ -755,12 +831,30 @@ int run(const Args& a) {
       "involuntary cs %.3f\n",
       thread_acc.minflt / dn, thread_acc.majflt / dn, thread_acc.nvcsw / dn,
       thread_acc.nivcsw / dn);
-  std::printf("classifier stages (crops, tower, decoder): %s%s\n",
+  std::string decoder_note;
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+  if (with_torch && tp->tower && !tp->decoder) decoder_note = tp->decoder_note;
+#endif
+  std::string cls_baseline;
+  if (with_torch && classifier) {
+    cls_baseline = decoder_note.empty()
+                       ? "crops: our Cropper on our boxes (same code); tower: libtorch "
+                         "(training/torch_clip) on those crops; decoder: NOVIC's beam search in "
+                         "libtorch on the libtorch tower's embeddings, same weights and guide trie"
+                       : "crops: our Cropper on our boxes (same code); tower: libtorch "
+                         "(training/torch_clip) on those crops; decoder: not available (" +
+                             decoder_note + "), so no baseline total";
+  }
+  std::printf("classifier stages (crops, tower, decoder): %s%s%s\n",
               classifier ? "configured" : "not configured",
               !with_torch  ? ""
-              : classifier ? "; baseline: libtorch tower on our crops, no crops/decoder baseline "
-                             "(so no baseline total)"
-                           : "; classifier baseline: not available");
+              : classifier ? "; baseline: "
+                           : "; classifier baseline: not available",
+              cls_baseline.c_str());
+  if (with_torch && classifier && decoder_note.empty()) {
+    std::printf("top-1 noun libtorch vs ours: the same for %lld of %lld crops\n", top1_same,
+                top1_compared);
+  }
   if (with_torch) {
     std::printf(
         "boxes libtorch vs ours (IoU >= %.1f, one-to-one): %lld of %lld ours matched, libtorch "
@@ -849,10 +943,11 @@ int run(const Args& a) {
                          {"ours_boxes", match_ours},
                          {"baseline_boxes", match_theirs},
                          {"matched", matched}};
-    base["classifier"] = classifier ? "tower: libtorch (training/torch_clip) on our crops of the "
-                                      "same frames; crops and decoder: not available, so no "
-                                      "baseline total"
-                                    : "not available: no classifier stage configured";
+    base["classifier"] =
+        classifier ? cls_baseline : std::string("not available: no classifier stage configured");
+    if (classifier && decoder_note.empty()) {
+      base["top1_match"] = {{"crops_compared", top1_compared}, {"same_top1_noun", top1_same}};
+    }
   }
   j["baseline"] = base;
   j["budget"] = {{"budget_ms", budget_ms > 0 ? nlohmann::json(budget_ms) : nlohmann::json(nullptr)},

@@ -276,20 +276,31 @@ TEST_F(BenchPipeline, ClassifierStagesAreTimedWithoutAllocations) {
   EXPECT_EQ(j["allocations_per_frame"].get<double>(), 0.0);
   EXPECT_EQ(validate(path("k.json")).exit_code, 0);
 #ifdef ANOMNOVIC_BENCH_WITH_TORCH
-  // libtorch: the tower (training/torch_clip) on our crops; no crops/decoder baseline, so no
-  // baseline total.
+  // libtorch: our Cropper on our boxes, the tower (training/torch_clip), NOVIC's beam search in
+  // libtorch on its embeddings: every classifier stage and the total have a baseline.
   const auto t =
       run_command(kBench + " pipeline --model " + model_ + " --classifier " + path("cls") +
                   " --size 320x240 --frames 4 --warmup 1 --json " + path("kt.json"));
   ASSERT_EQ(t.exit_code, 0) << t.output;
   const nlohmann::json jt = read_json(path("kt.json"));
-  const nlohmann::json* tower = stage(jt, "tower");
-  ASSERT_NE(tower, nullptr);
-  ASSERT_TRUE(tower->contains("baseline_ms")) << tower->dump();
-  EXPECT_EQ((*tower)["baseline_ms"]["n"], 4);
-  EXPECT_GT((*tower)["baseline_ms"]["min_ms"].get<double>(), 0.0);
-  EXPECT_FALSE(stage(jt, "decoder")->contains("baseline_ms"));
-  EXPECT_FALSE(stage(jt, "total")->contains("baseline_ms"));
+  for (const char* s : {"crops", "tower", "decoder", "total"}) {
+    const nlohmann::json* e = stage(jt, s);
+    ASSERT_NE(e, nullptr) << s;
+    ASSERT_TRUE(e->contains("baseline_ms")) << s << ": " << e->dump();
+    EXPECT_EQ((*e)["baseline_ms"]["n"], 4) << s;
+    EXPECT_GT((*e)["baseline_ms"]["min_ms"].get<double>(), 0.0) << s;
+    EXPECT_GT((*e)["ratio_baseline_over_ours_p50"].get<double>(), 0.0) << s;
+  }
+  // The baseline total adds its classifier stages to its MAE path.
+  const nlohmann::json& bt = (*stage(jt, "total"))["baseline_ms"];
+  const nlohmann::json& bd = (*stage(jt, "decoder"))["baseline_ms"];
+  EXPECT_GE(bt["min_ms"].get<double>(), bd["min_ms"].get<double>());
+  // Same weights, crops and guide trie: the top-1 nouns must mostly agree.
+  const nlohmann::json& tm = jt["baseline"]["top1_match"];
+  ASSERT_GT(tm["crops_compared"].get<int>(), 0) << jt["baseline"].dump();
+  EXPECT_GE(tm["same_top1_noun"].get<double>(), 0.75 * tm["crops_compared"].get<double>())
+      << tm.dump();
+  EXPECT_NE(t.output.find("top-1 noun libtorch vs ours"), std::string::npos) << t.output;
   EXPECT_EQ(jt["allocations_per_frame"].get<double>(), 0.0);
   EXPECT_EQ(validate(path("kt.json")).exit_code, 0);
 #endif

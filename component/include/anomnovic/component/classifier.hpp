@@ -151,6 +151,8 @@ class Classifier {
   const ClassifierOptions& options() const noexcept { return options_; }
   // The tower input of the last classify() ([n][3][S][S], normalised), for tests.
   const float* tower_input() const noexcept { return tower_->input(); }
+  // The guide trie the decoder searches (for baselines that run the same search).
+  const runtime::TokenTrie& guide_trie() const noexcept { return *trie_; }
 
  private:
   Classifier() = default;
