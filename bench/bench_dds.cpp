@@ -49,10 +49,12 @@
 #include "anomnovic/idl/ros_names.hpp"
 #include "anomnovic/qos/qos.hpp"
 #include "anomnovic/runtime/worker_pool.hpp"
+#include "bench_pipeline.hpp"
 #include "histogram.hpp"
 #include "report.hpp"
 #include "stats.hpp"
 #include "test_frames.hpp"
+#include "torch_baseline.hpp"
 #include "vision_msgs/msg/Detection2DArrayPubSubTypes.h"
 
 extern char** environ;
@@ -92,7 +94,13 @@ struct Args {
   std::string json;
   std::string plots;
   int domain = -1;
+  std::string baseline = "libtorch";
 };
+
+// The in-process processing comparison after the DDS runs (bench pipeline's baseline).
+constexpr int kBaselineFrames = 30;
+constexpr int kBaselineWarmup = 3;
+constexpr int kBaselineBlock = 5;
 
 double wall_s() {
   return std::chrono::duration<double>(std::chrono::system_clock::now().time_since_epoch()).count();
@@ -639,6 +647,9 @@ int bench_dds_main(int argc, char** argv) {
   app.add_option("--json", a.json, "write the results and machine facts as JSON");
   app.add_option("--plots", a.plots, "write PNG plots (histograms, latency over time) here");
   app.add_option("--domain", a.domain, "DDS domain id (default: 150 + pid % 80)");
+  app.add_option("--baseline", a.baseline,
+                 "after the DDS runs, the same frames in-process: ours vs libtorch, or none")
+      ->check(CLI::IsMember({"libtorch", "none"}));
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -648,6 +659,14 @@ int bench_dds_main(int argc, char** argv) {
     std::fprintf(stderr, "%s: %s\n", kTag, m.c_str());
     return 2;
   };
+  if (a.baseline == "libtorch") {  // passive OpenMP waits, as bench pipeline (torch_baseline.hpp)
+    int threads = a.threads;
+    if (!a.config.empty()) {
+      auto nc = component::load_node_config(a.config);
+      if (nc) threads = nc->pipeline.threads;
+    }
+    reexec_with_torch_env("dds", std::max(threads, 1), argc, argv);
+  }
   if (!(a.rate > 0.0) || !(a.duration_s > 0.0) || !(a.calibration_s > 0.0) || !(a.max_rate > 0.0)) {
     return usage("--rate, --duration, --calibration and --max-rate must be > 0");
   }
@@ -835,6 +854,52 @@ int bench_dds_main(int argc, char** argv) {
   }
   print_table(runs);
 
+  // Baseline: the same frames in-process, ours (Pipeline::process) vs bench pipeline's libtorch
+  // baseline, alternating blocks.
+  nlohmann::json jb = {{"engine", a.baseline}, {"available", false}};
+  if (a.baseline == "libtorch") {
+    std::vector<fs::path> files;
+    for (const auto& e : fs::directory_iterator(b.images_dir, ec)) {
+      if (e.is_regular_file() && e.path().filename().string()[0] != '.') files.push_back(e.path());
+    }
+    std::sort(files.begin(), files.end());
+    std::vector<component::RgbImage> frames;
+    for (const fs::path& f : files) {
+      if (frames.size() >= 32) break;
+      auto img = component::read_rgb(f.string());
+      if (img) frames.push_back(std::move(*img));
+    }
+    std::fprintf(stderr, "%s: baseline, %d frames in-process, ours vs libtorch\n", kTag,
+                 kBaselineFrames);
+    auto c =
+        compare_processing(cfg.pipeline, frames, kBaselineFrames, kBaselineWarmup, kBaselineBlock);
+    if (!c) {
+      std::fprintf(stderr, "%s: baseline: %s\n", kTag, c.error().message.c_str());
+      jb["reason"] = c.error().message;
+      failed = true;
+    } else {
+      jb["frames"] = c->frames;
+      jb["ours_processing_ms"] = summary_json(c->ours);
+      if (c->available) {
+        jb["available"] = true;
+        jb["libtorch_processing_ms"] = summary_json(c->libtorch);
+        jb["ratio_libtorch_over_ours_p50"] = c->libtorch.p50 / c->ours.p50;
+        jb["method"] =
+            "in-process after the DDS runs, same frames: Pipeline::process vs bench pipeline's "
+            "libtorch baseline, blocks of " +
+            std::to_string(kBaselineBlock) + " frames alternating";
+        std::printf(
+            "processing p50 ours / libtorch / ratio: %.3f / %.3f ms / %.2fx (%d frames "
+            "in-process, bench pipeline's baseline)\n",
+            c->ours.p50, c->libtorch.p50, c->libtorch.p50 / c->ours.p50, c->frames);
+      } else {
+        jb["reason"] = c->note;
+        std::printf("processing p50 ours / libtorch / ratio: %.3f / - / - (libtorch: %s)\n",
+                    c->ours.p50, c->note.c_str());
+      }
+    }
+  }
+
   bool over = false;
   double worst_nominal_p99 = 0.0;
   for (const RunResult& r : runs) {
@@ -882,6 +947,7 @@ int bench_dds_main(int argc, char** argv) {
     nlohmann::json jr = nlohmann::json::array();
     for (const RunResult& r : runs) jr.push_back(run_json(r));
     j["runs"] = std::move(jr);
+    j["baseline"] = jb;
     j["budget"] = {{"latency_budget_ms", budget},
                    {"nominal_p99_ms", worst_nominal_p99},
                    {"over_budget", over}};

@@ -1004,6 +1004,90 @@ int run(const Args& a) {
 
 }  // namespace
 
+runtime::Expected<ProcessingComparison> compare_processing(
+    const component::PipelineConfig& pc, const std::vector<component::RgbImage>& frames, int count,
+    int warmup, int block) {
+  ProcessingComparison out;
+  if (frames.empty() || count < 1 || block < 1) {
+    return runtime::make_error(runtime::Status::kInvalidArgument,
+                               "compare_processing: no frames or count/block < 1");
+  }
+  auto pr = Pipeline::configure(pc);
+  if (!pr) return pr.error();
+  Pipeline& p = *pr;
+  Detections dets = p.make_detections();
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+  torch::set_num_threads(p.threads());
+  auto t = make_torch_pipeline(p);
+  if (!t) return runtime::make_error(t.error().code, "libtorch baseline: " + t.error().message);
+  TorchPipeline& tp = **t;
+  if (tp.tower && !tp.decoder) {
+    out.note = "no libtorch decoder baseline: " + tp.decoder_note;
+  } else {
+    out.available = true;
+  }
+#else
+  out.note = "not built (libtorch-dev missing at configure time)";
+#endif
+  const std::size_t nf = frames.size();
+  auto ours_one = [&](const component::RgbImage& im, double* ms) -> runtime::Result {
+    const auto t0 = Clock::now();
+    const auto st = p.process(view_of(im), dets);
+    *ms = ms_between(t0, Clock::now());
+    if (st != component::ProcessStatus::kOk) {
+      return runtime::make_error(runtime::Status::kInvalidArgument,
+                                 std::string("process: ") + component::to_string(st));
+    }
+    return {};
+  };
+  std::vector<double> ours, theirs;
+  double ms = 0;
+  for (int i = 0; i < warmup; ++i) {
+    if (auto r = ours_one(frames[static_cast<std::size_t>(i) % nf], &ms); !r) return r.error();
+  }
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+  auto theirs_one = [&](const component::RgbImage& im) {
+    const TorchTimes tt = run_torch(tp, im);
+    double total = tt.total;
+    if (tp.tower) {
+      // On our boxes of the same frame, as bench pipeline does.
+      const TorchClassTimes ct = run_torch_classifier(tp, im, dets.boxes.data(), dets.classified);
+      total += ct.crops + ct.tower + ct.decoder;
+    }
+    return total;
+  };
+  for (int i = 0; out.available && i < warmup; ++i) {
+    const component::RgbImage& im = frames[static_cast<std::size_t>(i) % nf];
+    if (auto r = ours_one(im, &ms); !r) return r.error();
+    theirs_one(im);
+  }
+#endif
+  std::size_t next = static_cast<std::size_t>(warmup);
+  while (static_cast<int>(ours.size()) < count) {
+    const int n = std::min(block, count - static_cast<int>(ours.size()));
+    for (int k = 0; k < n; ++k) {
+      if (auto r = ours_one(frames[(next + static_cast<std::size_t>(k)) % nf], &ms); !r) {
+        return r.error();
+      }
+      ours.push_back(ms);
+    }
+#ifdef ANOMNOVIC_BENCH_WITH_TORCH
+    for (int k = 0; out.available && k < n; ++k) {
+      const component::RgbImage& im = frames[(next + static_cast<std::size_t>(k)) % nf];
+      if (tp.tower) {  // the classifier baseline runs on our boxes of this frame
+        if (auto r = ours_one(im, &ms); !r) return r.error();
+      }
+      theirs.push_back(theirs_one(im));
+    }
+#endif
+    next += static_cast<std::size_t>(n);
+  }
+  out.frames = count;
+  out.ours = summarize(ours);
+  if (!theirs.empty()) out.libtorch = summarize(theirs);
+  return out;
+}
+
 int bench_pipeline_main(int argc, char** argv) {
   Args a;
   CLI::App app{"The frame pipeline in-process (no DDS): per-stage latency, allocations, faults"};

@@ -76,6 +76,23 @@ TEST_F(BenchDdsTest, ShortRunReceivesFramesAndWritesJsonAndPlots) {
   EXPECT_EQ(j["runs"][1]["phase"], "overload");
   EXPECT_EQ(j["runs"][1]["rate_hz"], j["calibration"]["overload_rate_hz"]);
   check_runs(j, r.output);
+  // --baseline libtorch (the default): the same frames in-process, ours vs libtorch.
+  const nlohmann::json& b = j["baseline"];
+  EXPECT_EQ(b["engine"], "libtorch");
+  ASSERT_TRUE(b.contains("ours_processing_ms")) << b.dump();
+  EXPECT_GT(b["ours_processing_ms"]["p50_ms"].get<double>(), 0.0);
+  EXPECT_EQ(b["ours_processing_ms"]["n"], 30);
+  if (b["available"].get<bool>()) {
+    EXPECT_GT(b["libtorch_processing_ms"]["p50_ms"].get<double>(), 0.0);
+    EXPECT_NEAR(b["ratio_libtorch_over_ours_p50"].get<double>(),
+                b["libtorch_processing_ms"]["p50_ms"].get<double>() /
+                    b["ours_processing_ms"]["p50_ms"].get<double>(),
+                1e-9);
+    EXPECT_NE(r.output.find("processing p50 ours / libtorch / ratio"), std::string::npos)
+        << r.output;
+  } else {
+    EXPECT_TRUE(b.contains("reason")) << b.dump();
+  }
   const auto v = validate(dir_ + "/dds.json");
   EXPECT_EQ(v.exit_code, 0) << v.output;
   // The schema can fail: without a phase's p99, or with a negative count, it does not validate.
