@@ -148,7 +148,9 @@ int run_eval_command(const EvalCommandArgs& a, std::FILE* out, std::FILE* err) {
     std::fprintf(err, "anomnovic eval: %s\n", dets.error().message.c_str());
     return 1;
   }
-  if (!a.by_id) {
+  // Category-aware: a detection's noun beats its id (see by_id). Class-agnostic: categories do
+  // not matter, so ids are kept and the noun matching below only reports.
+  if (!a.by_id && !a.class_agnostic) {
     for (CocoDetection& d : *dets) {
       if (!d.noun.empty()) d.category_id.reset();
     }
@@ -164,13 +166,21 @@ int run_eval_command(const EvalCommandArgs& a, std::FILE* out, std::FILE* err) {
   }
   const NounMatchStats nm = resolve_detection_nouns(*gt, syn ? &**syn : nullptr, &*dets);
   if (nm.exact + nm.synonym + nm.unmatched > 0) {
-    std::fprintf(err,
-                 "anomnovic eval: nouns mapped to GT categories: %zu exact, %zu synonym, "
-                 "%zu unmatched (not evaluated)\n",
-                 nm.exact, nm.synonym, nm.unmatched);
+    std::fprintf(
+        err,
+        "anomnovic eval: nouns mapped to GT categories: %zu exact, %zu synonym, "
+        "%zu unmatched (%s)\n",
+        nm.exact, nm.synonym, nm.unmatched,
+        a.class_agnostic ? "class-agnostic: every detection is evaluated" : "not evaluated");
   }
   std::optional<CciResult> cci;
   if (a.cci) cci = evaluate_cci(*gt, *dets, syn ? &**syn : nullptr);
+  if (a.class_agnostic && !gt->categories.empty()) {
+    // Every detection takes part whatever its label (an unmatched noun without an id included).
+    for (CocoDetection& d : *dets) {
+      if (!d.category_id) d.category_id = gt->categories.front().id;
+    }
+  }
   CocoEvalParams params;
   params.use_cats = !a.class_agnostic;
   const CocoEvalResult r = evaluate_coco(*gt, *dets, params);
