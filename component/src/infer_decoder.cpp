@@ -19,7 +19,6 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdio>
-#include <fstream>
 #include <limits>
 #include <nlohmann/json.hpp>
 #include <unordered_map>
@@ -47,13 +46,6 @@ struct InferDecoderArgs {
 int fail(const std::string& message) {
   std::fprintf(stderr, "anomnovic infer decoder: %s\n", message.c_str());
   return 1;
-}
-
-std::string trim(const std::string& s) {
-  const auto b = s.find_first_not_of(" \t\r\n");
-  if (b == std::string::npos) return {};
-  const auto e = s.find_last_not_of(" \t\r\n");
-  return s.substr(b, e - b + 1);
 }
 
 int infer_decoder(const InferDecoderArgs& a) {
@@ -99,8 +91,8 @@ int infer_decoder(const InferDecoderArgs& a) {
     names = vocab->nouns;
     targets = vocab->tokens;
   } else {
-    std::ifstream in(a.classes);
-    if (!in) return fail(a.classes + ": cannot open class list");
+    auto list = load_class_list(a.classes);
+    if (!list) return fail(list.error().message);
     // --vocab, else the model's own merges file when its config.json names one, else open_clip's.
     ModelTokenizerFile tf = model_tokenizer_file(a.model);
     if (!a.vocab.empty()) tf = {a.vocab, runtime::BpeTokenizer::kOpenClipNumMerges};
@@ -108,12 +100,9 @@ int infer_decoder(const InferDecoderArgs& a) {
     if (!tok) return fail(tok.error().message);
     auto map = read_compact_map(config_path, cfg->vocab_size);
     if (!map) return fail(map.error().message);
-    std::string line;
-    int line_no = 0;
-    while (std::getline(in, line)) {
-      ++line_no;
-      const std::string name = trim(line);
-      if (name.empty()) continue;
+    for (std::size_t i = 0; i < list->names.size(); ++i) {
+      const std::string& name = list->names[i];
+      const int line_no = list->lines[i];
       std::vector<int> seq;
       bool ok = true;
       for (int id : tok->encode(name)) {
