@@ -21,6 +21,7 @@
 #include "anomnovic/runtime/bpe_tokenizer.hpp"
 #include "anomnovic/runtime/worker_pool.hpp"
 #include "anomnovic/training/augment.hpp"
+#include "anomnovic/training/progress.hpp"
 #include "anomnovic/training/torch_clip.hpp"
 #include "anomnovic/training/torch_novic.hpp"
 
@@ -36,24 +37,6 @@ namespace {
 
 double uniform(std::mt19937_64& rng, double lo, double hi) {
   return std::uniform_real_distribution<double>(lo, hi)(rng);
-}
-
-std::uint64_t mix(std::uint64_t a, std::uint64_t b) {
-  std::uint64_t z = a * 0x9E3779B97F4A7C15ull + b + 0x632BE59BD9B4E019ull;
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
-}
-
-std::string fmt_duration(double s) {
-  char buf[32];
-  const long t = std::lround(std::max(0.0, s));
-  if (t >= 3600) {
-    std::snprintf(buf, sizeof buf, "%ldh%02ldm", t / 3600, (t / 60) % 60);
-  } else {
-    std::snprintf(buf, sizeof buf, "%ldm%02lds", t / 60, t % 60);
-  }
-  return buf;
 }
 
 // ASCII pieces of one lower-cased text: letter runs, single digits, other non-space runs.

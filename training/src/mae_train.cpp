@@ -14,6 +14,8 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "anomnovic/training/progress.hpp"
+
 namespace anomnovic::training {
 
 namespace fs = std::filesystem;
@@ -140,24 +142,6 @@ nlohmann::json model_json(const MaeConfig& m) {
   return {{"image_size", m.image_size}, {"patch_size", m.patch_size}, {"enc_width", m.enc_width},
           {"enc_depth", m.enc_depth},   {"enc_heads", m.enc_heads},   {"dec_width", m.dec_width},
           {"dec_depth", m.dec_depth},   {"dec_heads", m.dec_heads},   {"mlp_ratio", m.mlp_ratio}};
-}
-
-std::string fmt_duration(double s) {
-  char buf[32];
-  const long t = std::lround(std::max(0.0, s));
-  if (t >= 3600) {
-    std::snprintf(buf, sizeof buf, "%ldh%02ldm", t / 3600, (t / 60) % 60);
-  } else {
-    std::snprintf(buf, sizeof buf, "%ldm%02lds", t / 60, t % 60);
-  }
-  return buf;
-}
-
-std::uint64_t mix(std::uint64_t a, std::uint64_t b) {
-  std::uint64_t z = a * 0x9E3779B97F4A7C15ull + b + 0x632BE59BD9B4E019ull;
-  z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
-  z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
-  return z ^ (z >> 31);
 }
 
 struct State {

@@ -15,6 +15,7 @@
 #include <thread>
 
 #include "anomnovic/training/commands.hpp"
+#include "anomnovic/training/progress.hpp"
 #include "anomnovic/training/workspace.hpp"
 
 namespace anomnovic::training {
@@ -117,17 +118,6 @@ json frame_entry(const FrameSpec& s, const RenderedFrame& f, const std::vector<I
     e["objects_placed"] = s.objects.size();
   }
   return e;
-}
-
-std::string fmt_duration(double s) {
-  char buf[32];
-  const long t = static_cast<long>(s + 0.5);
-  if (t >= 3600) {
-    std::snprintf(buf, sizeof buf, "%ldh%02ldm", t / 3600, (t / 60) % 60);
-  } else {
-    std::snprintf(buf, sizeof buf, "%ldm%02lds", t / 60, t % 60);
-  }
-  return buf;
 }
 
 }  // namespace
