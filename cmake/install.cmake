@@ -22,6 +22,9 @@ install(TARGETS anomnovic_kernels anomnovic_runtime anomnovic_component anomnovi
   EXPORT anomnovicTargets
   ARCHIVE DESTINATION ${CMAKE_INSTALL_LIBDIR} COMPONENT anomnovic_dev
   INCLUDES DESTINATION ${CMAKE_INSTALL_INCLUDEDIR})
+# The SentencePiece module runtime::SpmTokenizer dlopens (SigLIP class lists).
+install(TARGETS anomnovic_spm LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}/anomnovic
+  COMPONENT anomnovic_dev)
 install(DIRECTORY ${PROJECT_SOURCE_DIR}/kernels/include/ ${PROJECT_SOURCE_DIR}/runtime/include/
   DESTINATION ${CMAKE_INSTALL_INCLUDEDIR} COMPONENT anomnovic_dev)
 # The DDS node's headers need Fast DDS and the generated types: not part of this package.

@@ -139,6 +139,18 @@ target_compile_definitions(test_novic_convert PRIVATE
   ANOMNOVIC_NOVIC_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/novic-decoder"
   ANOMNOVIC_CLIP_BPE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/clip-bpe")
 
+# SigLIP (ta4-style) checkpoints: --tokenizer-spm and the SentencePiece class tokenizer.
+anomnovic_add_test(test_novic_convert_spm golden golden/test_novic_convert_spm.cpp)
+target_link_libraries(test_novic_convert_spm PRIVATE nlohmann_json::nlohmann_json
+  anomnovic::component)
+target_compile_definitions(test_novic_convert_spm PRIVATE
+  ANOMNOVIC_TORCH_PYTHON="${ANOMNOVIC_TORCH_PYTHON}"
+  ANOMNOVIC_CONVERTER_PATH="${PROJECT_SOURCE_DIR}/tools/convert_novic_checkpoint.py"
+  ANOMNOVIC_MAKE_SPM="${PROJECT_SOURCE_DIR}/tests/support/make_spm_checkpoint.py"
+  ANOMNOVIC_NOVIC_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/novic-decoder"
+  ANOMNOVIC_CLI_PATH="$<TARGET_FILE:anomnovic>")
+add_dependencies(test_novic_convert_spm anomnovic)
+
 if(ANOMNOVIC_WITH_TORCH)
   anomnovic_add_test(test_torch_mae golden support/torch_mae_smoke.cpp)
   target_link_libraries(test_torch_mae PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES}

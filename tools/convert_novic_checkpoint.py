@@ -2,8 +2,8 @@
 """NOVIC checkpoint (.train / .model) -> AnomNOVIC-RT decoder-only model directory.
 
     python3 tools/convert_novic_checkpoint.py ovod_chunkNNNN_<stamp>.train --out DIR
-        --tokenizer-vocab bpe_simple_vocab_16e6.txt.gz [--tower-dir TOWER] [--ignore-cfg-key KEY ...]
-        [--trust-pickle]
+        (--tokenizer-vocab bpe_simple_vocab_16e6.txt.gz | --tokenizer-spm spiece.model)
+        [--tower-dir TOWER] [--ignore-cfg-key KEY ...] [--trust-pickle]
 
 Input: a torch.save zip archive as NOVIC's train.py writes it (models.md section 1.2): a dict with
 cfg_flat, target_config, data_config, model_state_dict, target_nouns, num_invalid_target_nouns
@@ -12,7 +12,9 @@ Output (docs/novic.md, "Decoder-only model directory"):
   DIR/config.json                    model sizes, target config, vocab.nouns / compact_tokens
   DIR/model.safetensors              model_state_dict, every tensor byte for byte (F32/F16/BF16,
                                      sorted names, as the fixture's decoder.safetensors)
-  DIR/bpe_simple_vocab_16e6.txt.gz   copy of --tokenizer-vocab (infer decoder --classes)
+  DIR/bpe_simple_vocab_16e6.txt.gz   copy of --tokenizer-vocab (infer decoder --classes), or
+  DIR/spiece.model                   copy of --tokenizer-spm, with config.json "tokenizer":
+                                     {"type": "sentencepiece", ...} (SigLIP models, NOVIC ta4)
   DIR/tower/                         with --tower-dir: a copy of an already converted image tower
                                      directory (config.json + visual.safetensors, what
                                      ClipTower::load reads); then DIR is a full classifier
@@ -24,7 +26,11 @@ here with the CLIP byte-level BPE from --tokenizer-vocab (open_clip's file; the 
 NOVIC uses for DFN5B has the same id table): NFC, whitespace collapse, lower case, the CLIP
 pre-tokenizer split, BPE; then [ids..., eot] mapped through target_config.compact_map. A noun
 with a token the checkpoint's compact map does not know, or longer than token_length, is an
-error (wrong tokenizer file).
+error (wrong tokenizer file). A SigLIP checkpoint (cfg_flat.embedder_spec names SigLIP, e.g.
+ta4's openclip:timm/ViT-B-16-SigLIP) needs --tokenizer-spm instead: open_clip's canonicalize
+clean, then SentencePiece ids + [eos] (class SigLipSpm); compact id 0 is then the tokenizer's pad
+id (compact_unmap[0]) and the end id maps to 0 too, as NOVIC's create_target_config builds it.
+Which of the two a checkpoint needs follows from its embedder_spec; the other is refused.
 
 Nothing is guessed: every cfg_flat key must be one this script knows (architecture keys must
 have the value the runtime implements and agree with the tensor shapes; training-only keys are
@@ -122,6 +128,8 @@ DATA_CONFIG_KEYS = {"use_weights", "unit_weights", "multi_target", "multi_first"
                     "fixed_multi_length", "multi_length"}
 
 SAFETENSORS_DTYPES = {"float32": "F32", "float16": "F16", "bfloat16": "BF16"}
+BPE_FILE = "bpe_simple_vocab_16e6.txt.gz"
+SPM_FILE = "spiece.model"
 LAYER_NORM_EPS = 1e-5  # torch.nn.LayerNorm default, used by PrefixedIterDecoder everywhere
 
 
@@ -252,6 +260,7 @@ class ClipBpe:
         self.encoder = dict(zip(vocab, range(len(vocab))))
         self.vocab_size = len(vocab)
         self.sot, self.eot = len(vocab) - 2, len(vocab) - 1
+        self.pad_ids = {self.eot}  # NOVIC pads CLIP tokenizations with the end token
         self.ranks = dict(zip(merges, range(len(merges))))
 
     def bpe(self, piece):
@@ -308,6 +317,55 @@ class ClipBpe:
             symbols = "".join(self.byte_encoder[b] for b in piece.encode("utf-8"))
             ids.extend(self.encoder[s] for s in self.bpe(symbols))
         return ids
+
+
+class SigLipSpm:
+    """open_clip HFTokenizer(clean="canonicalize") over a SentencePiece model (SigLIP, NOVIC ta4).
+
+    basic_clean (ftfy.fix_text if the ftfy module is importable, else only NFC; html.unescape
+    twice; strip), then open_clip's canonicalize_text ('_' -> ' ', string.punctuation removed,
+    lower case, whitespace collapse), then SentencePiece ids; NOVIC's target is ids + [eos].
+    For canonical text (all NOVIC nouns) the HF fast tokenizer NOVIC runs gives the same ids.
+    """
+
+    def __init__(self, path):
+        try:
+            import sentencepiece
+        except ImportError as e:
+            raise ConvertError("--tokenizer-spm needs the sentencepiece module (Debian "
+                               "python3-sentencepiece)") from e
+        if not os.path.isfile(path):
+            raise ConvertError(f"--tokenizer-spm {path}: no such file")
+        self.sp = sentencepiece.SentencePieceProcessor()
+        try:
+            self.sp.Load(path)
+        except (OSError, RuntimeError) as e:
+            raise ConvertError(f"--tokenizer-spm {path}: not a SentencePiece model: {e}") from e
+        self.vocab_size = self.sp.GetPieceSize()
+        self.eot = self.sp.eos_id()
+        if self.eot < 0:
+            raise ConvertError(f"--tokenizer-spm {path}: the model has no end-of-sequence piece")
+        # NOVIC's pad id is the HF tokenizer's pad token: the model's pad piece, or eos.
+        self.pad_ids = {self.eot} | ({self.sp.pad_id()} if self.sp.pad_id() >= 0 else set())
+
+    @staticmethod
+    def clean(text):
+        import html
+        import string
+        try:
+            import ftfy
+            text = ftfy.fix_text(text)
+        except ImportError:
+            text = unicodedata.normalize("NFC", text)
+        text = html.unescape(html.unescape(text)).strip()
+        text = text.replace("_", " ").translate(str.maketrans("", "", string.punctuation))
+        return " ".join(text.lower().split())
+
+    def encode(self, text):
+        return list(self.sp.EncodeAsIds(self.clean(text)))
+
+    def piece(self, i):
+        return self.sp.IdToPiece(i)
 
 
 # --------------------------------------------------------------------------------------------
@@ -375,20 +433,25 @@ def check_target_config(tc, tok):
                            f"target_config.vocab_size = {V}")
     if cmap.numel() != tok.vocab_size:
         raise ConvertError(f"target_config.compact_map: {cmap.numel()} entries but the tokenizer "
-                           f"(--tokenizer-vocab) has {tok.vocab_size} ids")
+                           f"({tok.option} {tok.path}) has {tok.vocab_size} ids")
     cmap_l, cunmap_l = cmap.tolist(), cunmap.tolist()
-    if cunmap_l[0] != tok.eot or cmap_l[tok.eot] != 0:
-        raise ConvertError(f"target_config: compact id 0 must be the tokenizer's end token "
-                           f"{tok.eot} (compact_unmap[0] = {cunmap_l[0]}, "
+    if cunmap_l[0] not in tok.pad_ids or cmap_l[tok.eot] != 0:
+        raise ConvertError(f"target_config: compact id 0 must be the tokenizer's pad / end token "
+                           f"{sorted(tok.pad_ids)} with compact_map[end {tok.eot}] = 0 "
+                           f"(compact_unmap[0] = {cunmap_l[0]}, "
                            f"compact_map[{tok.eot}] = {cmap_l[tok.eot]})")
     for i, c in enumerate(cunmap_l):
         if not 0 <= c < len(cmap_l) or cmap_l[c] != i:
             raise ConvertError(f"target_config: compact_unmap[{i}] = {c} is not inverted by "
                                "compact_map")
+    # NOVIC maps both the pad and the end id to 0 (create_target_config).
+    zeros = {cunmap_l[0], tok.eot}
     used = sum(1 for c in cmap_l if c >= 0)
-    if used != V or any(not -1 <= c < V for c in cmap_l):
+    if used != V + len(zeros) - 1 or any(not -1 <= c < V for c in cmap_l) \
+            or sum(1 for c in cmap_l if c == 0) != len(zeros):
         raise ConvertError(f"target_config.compact_map: {used} non-negative entries (expected "
-                           f"vocab_size = {V}, values in [-1, {V}))")
+                           f"vocab_size = {V} plus the end id where it differs from the pad id, "
+                           f"values in [-1, {V}))")
     return cmap_l, cunmap_l
 
 
@@ -523,9 +586,9 @@ def tokenize_vocab(nouns, tok, cmap, cmax):
         seq = [cmap[t] for t in ids] + [0]
         bad = [t for t in ids if cmap[t] < 0]
         if bad:
-            raise ConvertError(f"target_nouns: '{noun}' tokenizes to CLIP ids {bad} that "
-                               "target_config.compact_map does not know (is --tokenizer-vocab the "
-                               "model's tokenizer?)")
+            raise ConvertError(f"target_nouns: '{noun}' tokenizes to ids {bad} that "
+                               f"target_config.compact_map does not know (is {tok.option} "
+                               f"{tok.path} the model's tokenizer?)")
         if len(seq) > cmax:
             raise ConvertError(f"target_nouns: '{noun}' has {len(seq)} tokens with the end token, "
                                f"more than target_config.token_length = {cmax}")
@@ -616,7 +679,20 @@ def convert(a):
     if unknown:
         raise ConvertError(f"data_config: unknown keys {unknown}")
     check_cfg(cfg, set(a.ignore_cfg_key))
-    tok = ClipBpe(a.tokenizer_vocab)
+    spec = cfg["embedder_spec"]
+    siglip = isinstance(spec, str) and "siglip" in spec.lower()
+    if siglip and not a.tokenizer_spm:
+        raise ConvertError(f"cfg_flat.embedder_spec = {spec!r}: a SigLIP model's targets are "
+                           "SentencePiece tokens: pass --tokenizer-spm (the model's spiece.model)")
+    if a.tokenizer_spm and not siglip:
+        raise ConvertError(f"cfg_flat.embedder_spec = {spec!r}: not a SigLIP model, its targets "
+                           "are CLIP BPE tokens: pass --tokenizer-vocab, not --tokenizer-spm")
+    if a.tokenizer_spm:
+        tok = SigLipSpm(a.tokenizer_spm)
+        tok.option, tok.path = "--tokenizer-spm", a.tokenizer_spm
+    else:
+        tok = ClipBpe(a.tokenizer_vocab)
+        tok.option, tok.path = "--tokenizer-vocab", a.tokenizer_vocab
     cmap, cunmap = check_target_config(tc, tok)
     model = derive_config(cfg, tc, sd)
     tensors = collect_tensors(sd, model)
@@ -642,7 +718,8 @@ def convert(a):
             "checkpoint": os.path.basename(path),
             "converter": "tools/convert_novic_checkpoint.py",
             "embedder_spec": cfg["embedder_spec"],
-            "tokenizer_vocab_sha256": sha256(a.tokenizer_vocab),
+            ("tokenizer_spm_sha256" if a.tokenizer_spm else "tokenizer_vocab_sha256"):
+                sha256(tok.path),
             "ignored_cfg_keys": sorted(set(a.ignore_cfg_key) & set(cfg)),
         },
         "model": model,
@@ -659,12 +736,17 @@ def convert(a):
             "target_nouns_in_checkpoint": list(nouns_all),
             "num_invalid_target_nouns": ninv,
             "nouns": nouns,
-            "clip_ids": clip_ids,
+            ("token_ids" if a.tokenizer_spm else "clip_ids"): clip_ids,
             "compact_tokens": compact,
         },
-        "files": {"safetensors": "model.safetensors",
-                  "tokenizer_vocab": "bpe_simple_vocab_16e6.txt.gz"},
+        "files": {"safetensors": "model.safetensors"},
     }
+    if a.tokenizer_spm:
+        config["files"]["tokenizer_spm"] = SPM_FILE
+        # What ClassTokenizer reads (component/classifier.hpp).
+        config["tokenizer"] = {"type": "sentencepiece", "file": SPM_FILE, "clean": "canonicalize"}
+    else:
+        config["files"]["tokenizer_vocab"] = BPE_FILE
     if a.tower_dir:
         config["files"]["tower"] = "tower"
         config["source"]["tower_config_sha256"] = sha256(os.path.join(a.tower_dir, "config.json"))
@@ -684,7 +766,7 @@ def convert(a):
         with open(os.path.join(tmp, "config.json"), "w", encoding="utf-8") as f:
             json.dump(config, f, indent=1, ensure_ascii=False)
             f.write("\n")
-        shutil.copyfile(a.tokenizer_vocab, os.path.join(tmp, "bpe_simple_vocab_16e6.txt.gz"))
+        shutil.copyfile(tok.path, os.path.join(tmp, SPM_FILE if a.tokenizer_spm else BPE_FILE))
         if a.tower_dir:
             shutil.copytree(a.tower_dir, os.path.join(tmp, "tower"))
         if not os.path.exists(out):
@@ -704,9 +786,14 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("checkpoint", help="NOVIC .train or .model file")
     p.add_argument("--out", required=True, help="model directory to write")
-    p.add_argument("--tokenizer-vocab", required=True, metavar="FILE",
+    t = p.add_mutually_exclusive_group(required=True)
+    t.add_argument("--tokenizer-vocab", metavar="FILE", default="",
                    help="CLIP BPE merges file (open_clip bpe_simple_vocab_16e6.txt.gz), used to "
-                        "tokenize the target nouns; copied into the directory")
+                        "tokenize the target nouns of CLIP-BPE models (DFN5B); copied into the "
+                        "directory")
+    t.add_argument("--tokenizer-spm", metavar="FILE", default="",
+                   help="SentencePiece model (spiece.model of HF timm/ViT-B-16-SigLIP) for SigLIP "
+                        "models (NOVIC ta4); copied into the directory as " + "spiece.model")
     p.add_argument("--tower-dir", metavar="DIR", default="",
                    help="an already converted image tower directory (config.json + "
                         "visual.safetensors; its embed_dim must equal the decoder's): copied to "

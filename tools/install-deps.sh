@@ -9,6 +9,7 @@ packages=(
   libopencv-dev
   wordnet-base   # WordNet 3.0 data.noun: synonym noun matching of `anomnovic eval --wordnet`
   zlib1g-dev libicu-dev   # BPE tokenizer: gzip merges file, Unicode normalisation/classes
+  libsentencepiece-dev python3-sentencepiece   # SigLIP (NOVIC ta4) class lists; converter
   libtorch-dev   # reference tests and the bench baseline only; the runtime never links it
   python3-torch python3-numpy   # tools/convert_mae_checkpoint.py (MAE training checkpoint -> model dir)
   clang-format

@@ -11,6 +11,7 @@
 #include <unordered_map>
 
 #include "anomnovic/runtime/bpe_tokenizer.hpp"
+#include "anomnovic/runtime/spm_tokenizer.hpp"
 
 namespace anomnovic::component {
 
@@ -64,16 +65,68 @@ runtime::Expected<std::unordered_map<int, int>> read_compact_map(const std::stri
   return map;
 }
 
-ModelTokenizerFile model_tokenizer_file(const std::string& dir) {
-  ModelTokenizerFile f{dir + "/bpe_simple_vocab_16e6.txt.gz",
-                       runtime::BpeTokenizer::kOpenClipNumMerges};
-  std::ifstream in(dir + "/config.json");
-  const nlohmann::json j = nlohmann::json::parse(in, nullptr, false);
-  if (j.is_object() && j.contains("tokenizer") && j["tokenizer"].is_object()) {
-    f.path = dir + "/" + j["tokenizer"].value("file", "");
-    f.num_merges = j["tokenizer"].value("num_merges", -1);
+runtime::Expected<ClassTokenizer> ClassTokenizer::for_model(const std::string& dir,
+                                                            const std::string& bpe_override) {
+  ClassTokenizer t;
+  auto load_bpe = [&](const std::string& path,
+                      int num_merges) -> runtime::Expected<ClassTokenizer> {
+    auto bpe = runtime::BpeTokenizer::load(path, num_merges);
+    if (!bpe) return runtime::make_error(bpe.error().code, bpe.error().message);
+    t.bpe_ = std::make_shared<const runtime::BpeTokenizer>(std::move(*bpe));
+    t.description_ = "CLIP BPE " + path;
+    return std::move(t);
+  };
+  if (!bpe_override.empty()) {
+    return load_bpe(bpe_override, runtime::BpeTokenizer::kOpenClipNumMerges);
   }
-  return f;
+  const std::string config_path = dir + "/config.json";
+  std::ifstream in(config_path);
+  const nlohmann::json j = nlohmann::json::parse(in, nullptr, false);
+  if (!j.is_object() || !j.contains("tokenizer")) {
+    return load_bpe(dir + "/bpe_simple_vocab_16e6.txt.gz",
+                    runtime::BpeTokenizer::kOpenClipNumMerges);
+  }
+  const nlohmann::json& tj = j["tokenizer"];
+  if (!tj.is_object() || !tj.contains("file") || !tj["file"].is_string()) {
+    return runtime::make_error(Status::kParseError,
+                               config_path +
+                                   ": tokenizer: expected an object with a \"file\" "
+                                   "string");
+  }
+  const std::string file = dir + "/" + tj["file"].get<std::string>();
+  const std::string type = tj.value("type", std::string("bpe"));
+  if (type == "sentencepiece") {
+    const std::string clean = tj.value("clean", std::string("canonicalize"));
+    if (clean != "canonicalize") {
+      return runtime::make_error(Status::kUnsupported,
+                                 config_path + ": tokenizer.clean: '" + clean +
+                                     "' is not supported (expected 'canonicalize')");
+    }
+    auto spm = runtime::SpmTokenizer::load(file);
+    if (!spm) return runtime::make_error(spm.error().code, spm.error().message);
+    t.spm_ = std::make_shared<const runtime::SpmTokenizer>(std::move(*spm));
+    t.description_ = "SentencePiece " + file;
+    return t;
+  }
+  if (type != "bpe") {
+    return runtime::make_error(Status::kUnsupported,
+                               config_path + ": tokenizer.type: '" + type +
+                                   "' is not supported (expected 'bpe' or 'sentencepiece')");
+  }
+  if (!tj.contains("num_merges") || !tj["num_merges"].is_number_integer()) {
+    return runtime::make_error(Status::kParseError,
+                               config_path + ": tokenizer.num_merges: expected an integer");
+  }
+  return load_bpe(file, tj["num_merges"].get<int>());
+}
+
+runtime::Expected<std::vector<int>> ClassTokenizer::encode(const std::string& name) const {
+  if (spm_) return spm_->encode(name);
+  return bpe_->encode(name);
+}
+
+std::string ClassTokenizer::token_string(int id) const {
+  return spm_ ? spm_->token_string(id) : bpe_->token_string(id);
 }
 
 namespace {
@@ -226,16 +279,7 @@ runtime::Expected<std::unique_ptr<Classifier>> Classifier::configure(
       return runtime::make_error(Status::kInvalidArgument,
                                  tag + list.source + ": the class list is empty");
     }
-    // A model with its own merges file (config.json "tokenizer": {"file", "num_merges"}, as
-    // anomnovic-train classifier writes) uses it by default; else open_clip's merges file.
-    std::string vocab_path = options.vocab_path;
-    int num_merges = runtime::BpeTokenizer::kOpenClipNumMerges;
-    if (vocab_path.empty()) {
-      const ModelTokenizerFile f = model_tokenizer_file(dir);
-      vocab_path = f.path;
-      num_merges = f.num_merges;
-    }
-    auto tok = runtime::BpeTokenizer::load(vocab_path, num_merges);
+    auto tok = ClassTokenizer::for_model(dir, options.vocab_path);
     if (!tok) {
       return runtime::make_error(tok.error().code,
                                  tag + "tokenizer for the class list: " + tok.error().message);
@@ -255,8 +299,13 @@ runtime::Expected<std::unique_ptr<Classifier>> Classifier::configure(
                                    tag + class_where(list, i) + ": duplicate class '" + name +
                                        "' (first at " + class_where(list, it->second) + ")");
       }
+      auto ids = tok->encode(name);
+      if (!ids) {
+        return runtime::make_error(ids.error().code,
+                                   tag + class_where(list, i) + ": " + ids.error().message);
+      }
       std::vector<int> seq;
-      for (int id : tok->encode(name)) {
+      for (int id : *ids) {
         const auto m = map->find(id);
         if (m == map->end()) {
           return runtime::make_error(Status::kNotFound,

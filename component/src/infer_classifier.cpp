@@ -112,8 +112,8 @@ void add_infer_classifier_command(CLI::App* infer, int* exit_code) {
   cmd->add_option("--classes", args->classes,
                   "Prompted mode: class names, one per line (default: the model's noun list)");
   cmd->add_option("--vocab", args->vocab,
-                  "CLIP BPE merges file for --classes (default: "
-                  "DIR/bpe_simple_vocab_16e6.txt.gz)");
+                  "CLIP BPE merges file for --classes (default: the model's tokenizer, "
+                  "config.json \"tokenizer\", else DIR/bpe_simple_vocab_16e6.txt.gz)");
   cmd->add_option("--mode", args->mode, "p (default), r or greedy");
   cmd->add_option("--beam", args->beam, "Beam width K (default 10; greedy uses 1)");
   cmd->add_flag("--json", args->json, "Print the results as JSON on stdout");

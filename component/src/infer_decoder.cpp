@@ -6,11 +6,11 @@
 // - prompt-free (no --classes): the model's own noun list (config.json vocab.nouns /
 //   vocab.compact_tokens);
 // - prompted (--classes FILE, one class name per line, blank lines ignored): each name is
-//   tokenized with the CLIP BPE tokenizer (--vocab, default the model's own merges file named by
-//   config.json "tokenizer", else DIR/bpe_simple_vocab_16e6.txt.gz) and its CLIP ids mapped to
-//   compact ids through config.json target_config.compact_unmap (compact id -> CLIP id; entry 0 is
-//   the end token). A name with a token the model does not know (or too long for Cmax) is reported
-//   on stderr and skipped, as NOVIC does; no usable name is an error.
+//   tokenized with the model's tokenizer (ClassTokenizer: --vocab, a CLIP BPE merges file, else
+//   config.json "tokenizer" (BPE or SentencePiece), else DIR/bpe_simple_vocab_16e6.txt.gz) and
+//   its ids mapped to compact ids through config.json target_config.compact_unmap (compact id ->
+//   CLIP id; entry 0 is the end token). A name with a token the model does not know (or too long
+//   for Cmax) is reported on stderr and skipped, as NOVIC does; no usable name is an error.
 // Modes: p = beam search, guide mask after the log-softmax (NOVIC's default); r = renormalised
 // over the allowed tokens; greedy = mode p with K = 1. Beams with score -inf (fewer guide
 // continuations than K) are not reported.
@@ -93,19 +93,20 @@ int infer_decoder(const InferDecoderArgs& a) {
   } else {
     auto list = load_class_list(a.classes);
     if (!list) return fail(list.error().message);
-    // --vocab, else the model's own merges file when its config.json names one, else open_clip's.
-    ModelTokenizerFile tf = model_tokenizer_file(a.model);
-    if (!a.vocab.empty()) tf = {a.vocab, runtime::BpeTokenizer::kOpenClipNumMerges};
-    auto tok = runtime::BpeTokenizer::load(tf.path, tf.num_merges);
+    // --vocab, else the model's own tokenizer (ClassTokenizer: config.json "tokenizer", else
+    // open_clip's merges file).
+    auto tok = ClassTokenizer::for_model(a.model, a.vocab);
     if (!tok) return fail(tok.error().message);
     auto map = read_compact_map(config_path, cfg->vocab_size);
     if (!map) return fail(map.error().message);
     for (std::size_t i = 0; i < list->names.size(); ++i) {
       const std::string& name = list->names[i];
       const int line_no = list->lines[i];
+      auto ids = tok->encode(name);
+      if (!ids) return fail(a.classes + ":" + std::to_string(line_no) + ": " + ids.error().message);
       std::vector<int> seq;
       bool ok = true;
-      for (int id : tok->encode(name)) {
+      for (int id : *ids) {
         const auto it = map->find(id);
         if (it == map->end()) {
           std::fprintf(stderr,
@@ -193,8 +194,8 @@ void add_infer_decoder_command(CLI::App* infer, int* exit_code) {
   cmd->add_option("--classes", args->classes,
                   "Prompted mode: class names, one per line (default: the model's noun list)");
   cmd->add_option("--vocab", args->vocab,
-                  "CLIP BPE merges file for --classes (default: "
-                  "DIR/bpe_simple_vocab_16e6.txt.gz)");
+                  "CLIP BPE merges file for --classes (default: the model's tokenizer, "
+                  "config.json \"tokenizer\", else DIR/bpe_simple_vocab_16e6.txt.gz)");
   cmd->add_option("--mode", args->mode, "p (default), r or greedy");
   cmd->add_option("--beam", args->beam, "Beam width K (default 10; greedy uses 1)");
   cmd->add_flag("--json", args->json, "Print the results as JSON on stdout");

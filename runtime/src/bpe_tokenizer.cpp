@@ -840,6 +840,22 @@ Expected<BpeTokenizer> BpeTokenizer::load(const std::string& vocab_path, int num
 
 std::string BpeTokenizer::clean(std::string_view text) { return u32_to_utf8(clean_u32(text)); }
 
+std::string BpeTokenizer::clean_canonicalize(std::string_view text) {
+  std::u32string s = ftfy_subset(utf8_to_u32(text));
+  s = html_unescape(html_unescape(s));
+  static constexpr std::string_view kPunctuation = R"(!"#$%&'()*+,-./:;<=>?@[\]^_`{|}~)";
+  std::u32string t;
+  t.reserve(s.size());
+  for (char32_t c : s) {
+    if (c == U'_') {
+      t.push_back(U' ');
+    } else if (c >= 0x80 || kPunctuation.find(static_cast<char>(c)) == std::string_view::npos) {
+      t.push_back(c);
+    }
+  }
+  return u32_to_utf8(strip_collapse(icu_lower(t)));
+}
+
 void BpeTokenizer::bpe_piece(std::string_view piece, std::vector<int>& out) const {
   {
     std::lock_guard<std::mutex> lock(cache_->mu);

@@ -201,6 +201,29 @@ TEST(BpeTokenizerClean, FtfySubsetAndHtml) {
             "ab");  // control char removed
 }
 
+// open_clip _clean_canonicalize (SigLIP tokenizers): basic_clean, '_' -> ' ', ASCII
+// punctuation removed, lower case, whitespace collapse. Expected values worked out by hand from
+// open_clip's canonicalize_text (string.punctuation is the 32 ASCII punctuation characters).
+TEST(BpeTokenizerClean, Canonicalize) {
+  EXPECT_EQ(BpeTokenizer::clean_canonicalize("Jack-o'-Lantern_(toy)"), "jackolantern toy");
+  EXPECT_EQ(BpeTokenizer::clean_canonicalize("  Coffee   MUG!! "), "coffee mug");
+  EXPECT_EQ(BpeTokenizer::clean_canonicalize("ice_cream__cone"), "ice cream cone");
+  EXPECT_EQ(BpeTokenizer::clean_canonicalize("U.S. flag"), "us flag");
+  EXPECT_EQ(BpeTokenizer::clean_canonicalize("AT&amp;T"), "att");  // unescaped, '&' removed
+  EXPECT_EQ(BpeTokenizer::clean_canonicalize("!\"#$%&'()*+,-./:;<=>?@[\\]^_`{|}~"), "");
+  // Non-ASCII punctuation stays (Python's string.punctuation is ASCII only); the ftfy subset
+  // still turns curly quotes into ASCII ones, which are then removed.
+  EXPECT_EQ(BpeTokenizer::clean_canonicalize("Cr\xC3\xA8me \xC2\xAB"
+                                             "Br\xC3\xBBl\xC3\xA9"
+                                             "e\xC2\xBB"),
+            "cr\xC3\xA8me \xC2\xAB"
+            "br\xC3\xBBl\xC3\xA9"
+            "e\xC2\xBB");
+  EXPECT_EQ(BpeTokenizer::clean_canonicalize("it\xE2\x80\x99s"), "its");
+  EXPECT_EQ(BpeTokenizer::clean_canonicalize("\xCE\xA3\xCE\x91\xCE\xA3"),
+            "\xCF\x83\xCE\xB1\xCF\x82");
+}
+
 TEST(BpeTokenizerEncode, PreTokenizerAndDecode) {
   SKIP_IF_NO_FIXTURES();
   const BpeTokenizer& tok = tokenizer();

@@ -15,11 +15,11 @@
 // model.embed_dim.
 //
 // Guide: prompt-free, the model's noun list (config.json vocab.nouns / vocab.compact_tokens);
-// prompted (options.classes), the user's class names tokenized with the CLIP BPE tokenizer
-// (options.vocab_path, default DIR/bpe_simple_vocab_16e6.txt.gz) and mapped to compact ids through
-// target_config.compact_unmap. An empty list, a duplicate name, or a name with a token the model
-// does not know (or longer than Cmax - 1 tokens) is a configure error naming the source, line and
-// name.
+// prompted (options.classes), the user's class names tokenized with the model's tokenizer
+// (ClassTokenizer: CLIP BPE or, for SigLIP models, SentencePiece; options.vocab_path overrides it
+// with a BPE merges file) and mapped to compact ids through target_config.compact_unmap. An empty
+// list, a duplicate name, or a name with a token the model does not know (or longer than Cmax - 1
+// tokens) is a configure error naming the source, line and name.
 //
 // Per classify(): at most max_crops boxes (the first ones; boxes come sorted by score) are
 // classified; the caller runs further chunks if it wants more. Each crop: crop_rect() of the box
@@ -45,6 +45,11 @@
 #include "anomnovic/runtime/novic_decoder.hpp"
 #include "anomnovic/runtime/status.hpp"
 #include "anomnovic/runtime/worker_pool.hpp"
+
+namespace anomnovic::runtime {
+class BpeTokenizer;
+class SpmTokenizer;
+}  // namespace anomnovic::runtime
 
 namespace anomnovic::component {
 
@@ -97,14 +102,31 @@ runtime::Expected<ClassList> load_class_list(const std::string& path);
 runtime::Expected<std::unordered_map<int, int>> read_compact_map(const std::string& config_path,
                                                                  int vocab_size);
 
-// The merges file class lists are tokenized with for the model in `dir`: the model's own
-// (config.json "tokenizer": {"file", "num_merges"}, as anomnovic-train classifier writes), else
-// open_clip's DIR/bpe_simple_vocab_16e6.txt.gz with its merge count.
-struct ModelTokenizerFile {
-  std::string path;
-  int num_merges = 0;
+// The tokenizer class lists are tokenized with for the model in `dir`, chosen by its
+// config.json "tokenizer" object:
+//   {"type": "sentencepiece", "file": F}: a SentencePiece model (SigLIP towers, e.g. a converted
+//     NOVIC ta4; tools/convert_novic_checkpoint.py --tokenizer-spm writes it), open_clip's
+//     canonicalize clean (runtime::SpmTokenizer);
+//   {"file": F, "num_merges": N}: a CLIP BPE merges file (anomnovic-train classifier writes it);
+//   absent: open_clip's merges file DIR/bpe_simple_vocab_16e6.txt.gz (converted DFN5B models).
+// A non-empty `bpe_override` (--vocab) is a CLIP BPE merges file with open_clip's merge count and
+// replaces the model's tokenizer. Errors name config.json or the tokenizer file.
+class ClassTokenizer {
+ public:
+  static runtime::Expected<ClassTokenizer> for_model(const std::string& dir,
+                                                     const std::string& bpe_override = {});
+  // Tokenizer ids of a class name (no start or end token).
+  runtime::Expected<std::vector<int>> encode(const std::string& name) const;
+  // The token's string for messages ("mug</w>", "\u2581mug").
+  std::string token_string(int id) const;
+  // "CLIP BPE FILE" or "SentencePiece FILE".
+  const std::string& description() const { return description_; }
+
+ private:
+  std::shared_ptr<const runtime::BpeTokenizer> bpe_;
+  std::shared_ptr<const runtime::SpmTokenizer> spm_;
+  std::string description_;
 };
-ModelTokenizerFile model_tokenizer_file(const std::string& dir);
 
 struct ClassifierOptions {
   int max_crops = 8;  // crops per classify() = the tower's and the decoder's batch
@@ -113,9 +135,9 @@ struct ClassifierOptions {
   float temperature = 1.0f;
   int top_k = 1;                     // nouns kept per crop, 1..min(kMaxTopNouns, beam)
   std::optional<ClassList> classes;  // set: prompted mode
-  std::string vocab_path;      // BPE merges for classes; empty: DIR/bpe_simple_vocab_16e6.txt.gz
-  CropConfig crop;             // dilation / square / border; mean and std come from the tower
-  int max_frame_width = 1920;  // largest frame classify() accepts
+  std::string vocab_path;            // BPE merges for classes; empty: the model's (ClassTokenizer)
+  CropConfig crop;                   // dilation / square / border; mean and std come from the tower
+  int max_frame_width = 1920;        // largest frame classify() accepts
   int max_frame_height = 1440;
   kernels::Isa isa = kernels::Isa::kScalar;
   runtime::Placement placement = runtime::Placement::kDynamic;

@@ -82,6 +82,11 @@ class BpeTokenizer {
 
   // open_clip _clean_lower as described above (UTF-8 in, UTF-8 out).
   static std::string clean(std::string_view text);
+  // open_clip _clean_canonicalize (the clean of its SigLIP tokenizers, e.g. NOVIC's ta4):
+  // basic_clean as above (the ftfy subset, html.unescape twice), then canonicalize_text: '_' ->
+  // ' ', every ASCII punctuation character (Python's string.punctuation) removed, lowercase,
+  // whitespace collapse and strip. Example: "Jack-o'-Lantern_(toy)" -> "jackolantern toy".
+  static std::string clean_canonicalize(std::string_view text);
 
   // SimpleTokenizer.encode: BPE ids of clean(text), no specials, no length limit.
   std::vector<int> encode(std::string_view text) const;
