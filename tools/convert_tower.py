@@ -54,7 +54,7 @@ TEXT_EXACT = {"token_embedding.weight", "positional_embedding", "ln_final.weight
 TEXT_PREFIXES = ("transformer.", "text.")
 OPENAI_MEAN = [0.48145466, 0.4578275, 0.40821073]
 OPENAI_STD = [0.26862954, 0.26130258, 0.27577711]
-HEAD_WIDTH_BY_WIDTH = {1280: 80, 1408: 88, 1664: 104}
+HEAD_WIDTH_BY_WIDTH = {1152: 72, 1280: 80, 1408: 88, 1664: 104}  # 1152: SigLIP SO400M (yb3)
 TRUNK = "visual.trunk."
 
 
@@ -257,8 +257,10 @@ def config_json(c, a, src, kind, skipped):
     v = {"image_size": c["image_size"], "patch_size": c["patch_size"], "width": c["width"],
          "layers": c["layers"], "head_width": c["head_width"], "mlp_ratio": c["mlp"] / c["width"]}
     if timm:
-        b16 = (c["width"], c["patch_size"], c["image_size"], c["layers"]) == (768, 16, 224, 12)
-        v.update({"timm_model_name": "vit_base_patch16_siglip_224" if b16 else "vit_siglip_map",
+        shape = (c["width"], c["patch_size"], c["image_size"], c["layers"])
+        name = {(768, 16, 224, 12): "vit_base_patch16_siglip_224",
+                (1152, 14, 224, 27): "vit_so400m_patch14_siglip_224"}.get(shape, "vit_siglip_map")
+        v.update({"timm_model_name": name,
                   "timm_pool": "map", "timm_proj": "none"})
     return {
         "embed_dim": c["embed_dim"],

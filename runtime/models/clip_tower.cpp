@@ -294,8 +294,8 @@ Expected<ClipTowerConfig> parse_clip_tower_config(const std::string& path) {
     r.fail("vision_cfg.head_width", "width " + std::to_string(c.width) +
                                         " is not a multiple of head_width " +
                                         std::to_string(c.head_width));
-  } else if (c.width * c.mlp_ratio != std::floor(c.width * c.mlp_ratio)) {
-    r.fail("vision_cfg.mlp_ratio", "width * mlp_ratio must be an integer");
+  } else if (c.mlp_width() < 1) {
+    r.fail("vision_cfg.mlp_ratio", "int(width * mlp_ratio) must be at least 1");
   } else if (c.arch == ClipTowerArch::kTimmMap && c.embed_dim != c.width) {
     r.fail("embed_dim", "a timm MAP tower has no projection: expected the width " +
                             std::to_string(c.width) + ", got " + std::to_string(c.embed_dim));

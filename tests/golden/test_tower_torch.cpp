@@ -63,6 +63,17 @@ ClipTowerConfig siglip_b16(int layers) {
   return c;
 }
 
+// SigLIP SO400M/14 (NOVIC yb3): 16 heads of 72, MLP int(1152 * 3.7362) = 4304, 256 tokens.
+ClipTowerConfig siglip_so400m(int layers) {
+  ClipTowerConfig c = siglip_b16(layers);
+  c.patch_size = 14;
+  c.width = 1152;
+  c.head_width = 72;
+  c.mlp_ratio = 3.7362;
+  c.embed_dim = 1152;
+  return c;
+}
+
 ClipTowerConfig vit_h14_378(int layers) {
   ClipTowerConfig c;
   c.image_size = 378;
@@ -165,6 +176,11 @@ TEST(TowerTorchGolden, SiglipB16TwoLayerSliceBatch2) {
 
 TEST(TowerTorchGolden, SiglipB16TwoLayerSliceScalar) {
   check_tower("siglip_b16", siglip_b16(2), 1, kernels::Isa::kScalar, 1602);
+}
+
+TEST(TowerTorchGolden, SiglipSo400mTwoLayerSlice) {
+  ASSERT_EQ(siglip_so400m(2).mlp_width(), 4304);
+  check_tower("siglip_so400m", siglip_so400m(2), 1, kernels::best_isa(), 1701);
 }
 
 TEST(TowerTorchGolden, DfnVitH14At378TwoLayerSlice) {

@@ -27,6 +27,7 @@
 #pragma once
 
 #include <array>
+#include <cmath>
 #include <memory>
 #include <string>
 #include <vector>
@@ -63,7 +64,13 @@ struct ClipTowerConfig {
   bool class_token() const noexcept { return arch == ClipTowerArch::kOpenClip; }
   int tokens() const noexcept { return grid() * grid() + (class_token() ? 1 : 0); }
   int heads() const noexcept { return width / head_width; }
-  int mlp_width() const noexcept { return static_cast<int>(width * mlp_ratio); }
+  // int(width * mlp_ratio) as open_clip and timm compute it (SO400M: 1152 * 3.7362 -> 4304),
+  // except that a product within 1e-6 of an integer is that integer (a ratio written as
+  // mlp / width, e.g. 4304 / 1152, may multiply back to 4303.9999999).
+  int mlp_width() const noexcept {
+    const double m = width * mlp_ratio, r = std::round(m);
+    return static_cast<int>(std::fabs(m - r) < 1e-6 ? r : std::floor(m));
+  }
 };
 
 // Reads and validates config.json: `vision_cfg` {image_size, patch_size, width, layers
