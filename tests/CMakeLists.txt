@@ -139,6 +139,11 @@ target_compile_definitions(test_novic_convert PRIVATE
   ANOMNOVIC_NOVIC_FIXTURE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/novic-decoder"
   ANOMNOVIC_CLIP_BPE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/clip-bpe")
 
+# tools/safetensors_to_f16.py (shipped model directories stored as F16).
+anomnovic_add_test(test_safetensors_f16 unit unit/test_safetensors_f16.cpp)
+target_compile_definitions(test_safetensors_f16 PRIVATE
+  ANOMNOVIC_TORCH_PYTHON="${ANOMNOVIC_TORCH_PYTHON}"
+  ANOMNOVIC_F16_TOOL="${PROJECT_SOURCE_DIR}/tools/safetensors_to_f16.py")
 # SigLIP (ta4-style) checkpoints: --tokenizer-spm and the SentencePiece class tokenizer.
 anomnovic_add_test(test_novic_convert_spm golden golden/test_novic_convert_spm.cpp)
 target_link_libraries(test_novic_convert_spm PRIVATE nlohmann_json::nlohmann_json
