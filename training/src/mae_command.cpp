@@ -20,6 +20,10 @@ bool apply_preset(const std::string& name, MaeConfig& m) {
     m.image_size = 224, m.patch_size = 16;
     m.enc_width = 192, m.enc_depth = 4, m.enc_heads = 3;
     m.dec_width = 128, m.dec_depth = 2, m.dec_heads = 2;
+  } else if (name == "m") {  // preset s with a 4-block, 256-wide decoder (4 heads of 64)
+    m.image_size = 224, m.patch_size = 16;
+    m.enc_width = 192, m.enc_depth = 4, m.enc_heads = 3;
+    m.dec_width = 256, m.dec_depth = 4, m.dec_heads = 4;
   } else if (name == "tiny") {  // smoke tests
     m.image_size = 64, m.patch_size = 16;
     m.enc_width = 64, m.enc_depth = 1, m.enc_heads = 2;
@@ -44,7 +48,8 @@ int mae_main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--out", cfg.out_dir, "output directory (checkpoint/, model/, train_log.jsonl)")
       ->required();
-  app.add_option("--preset", preset, "model size: s (shipped), paper (ViT-B/16 6+8), tiny")
+  app.add_option("--preset", preset,
+                 "model size: s, m (s with a 4 x 256 decoder), paper (ViT-B/16 6+8), tiny")
       ->capture_default_str();
   app.add_option("--image-size", cfg.model.image_size, "override the preset's input size");
   app.add_option("--patch-size", cfg.model.patch_size, "override the preset's patch size");
@@ -79,7 +84,7 @@ int mae_main(int argc, char** argv) {
   }
   MaeConfig sized;
   if (!apply_preset(preset, sized)) {
-    std::fprintf(stderr, "anomnovic-train mae: unknown --preset '%s' (s, paper, tiny)\n",
+    std::fprintf(stderr, "anomnovic-train mae: unknown --preset '%s' (s, m, paper, tiny)\n",
                  preset.c_str());
     return 2;
   }
