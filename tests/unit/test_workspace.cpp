@@ -614,3 +614,38 @@ TEST(WorkspaceCli, BadOptionsExit2MissingDataExit1) {
       << missing.output;
   fs::remove_all(out);
 }
+
+// --min-spacing: every pair of a scene's objects is at least min_spacing * mean size apart on
+// the table; without it (the default, the shipped models' test sets) some pairs are closer.
+TEST(WorkspaceScenes, MinSpacingKeepsObjectsApart) {
+  auto closest = [](const FrameSpec& s) {
+    double worst = 1e9;  // smallest distance / (mean size)
+    for (std::size_t a = 0; a < s.objects.size(); ++a) {
+      for (std::size_t b = a + 1; b < s.objects.size(); ++b) {
+        const auto& p = s.objects[a];
+        const auto& q = s.objects[b];
+        worst = std::min(worst, std::hypot(p.x - q.x, p.y - q.y) / (0.5 * (p.size_m + q.size_m)));
+      }
+    }
+    return worst;
+  };
+  WorkspaceParams p;
+  p.split = Split::kTest;
+  p.seed = 3;
+  double worst_default = 1e9, worst_spaced = 1e9;
+  std::size_t n_default = 0, n_spaced = 0;
+  for (int i = 0; i < 200; i += 5) {  // one frame per scene
+    const FrameSpec a = sample_frame(p, i, 2, 2, 50);
+    worst_default = std::min(worst_default, closest(a));
+    n_default += a.objects.size();
+    WorkspaceParams q = p;
+    q.min_spacing = 0.75;
+    const FrameSpec b = sample_frame(q, i, 2, 2, 50);
+    worst_spaced = std::min(worst_spaced, closest(b));
+    n_spaced += b.objects.size();
+  }
+  EXPECT_GE(worst_spaced, 0.75);
+  EXPECT_LT(worst_default, 0.75);
+  // The constraint rejects positions, it does not empty the scenes.
+  EXPECT_GT(n_spaced, n_default * 8 / 10);
+}

@@ -246,6 +246,12 @@ FrameSpec sample_frame(const WorkspaceParams& params, int index, int num_texture
             xy.y() < table.y_min + margin || xy.y() > table.y_max - margin) {
           continue;
         }
+        bool crowded = false;
+        for (const Placement& q : s.objects) {
+          const double d = params.min_spacing * 0.5 * (p.size_m + q.size_m);
+          crowded = crowded || (Eigen::Vector2d(q.x, q.y) - xy).norm() < d;
+        }
+        if (crowded) continue;
         p.x = xy.x();
         p.y = xy.y();
         s.objects.push_back(p);

@@ -130,6 +130,7 @@ int workspace_main(int argc, char** argv) {
   std::string split = "train", variant = "plain", resolution = "1920x1440", data = "data", out;
   std::string texture;
   int count = 0, threads = 1;
+  double min_spacing = WorkspaceParams{}.min_spacing;
   std::uint64_t seed = 0;
   app.add_option("--split", split, "train (clean workspace) or test (scenes with objects + GT)")
       ->check(CLI::IsMember({"train", "test"}));
@@ -142,6 +143,10 @@ int workspace_main(int argc, char** argv) {
   app.add_option("--texture", texture,
                  "Table texture: a file of textures.json (default: its first entry), or 'random' "
                  "(a different table per image)");
+  app.add_option("--min-spacing", min_spacing,
+                 "Test scenes: object centres at least this times the mean of the two sizes "
+                 "apart (default 0: objects may lie on top of each other; 0.75: side by side)")
+      ->check(CLI::Range(0.0, 2.0));
   app.add_option("--out", out, "Output directory")->required();
   app.add_option("--threads", threads, "Images rendered in parallel (default 1)")
       ->check(CLI::Range(1, 256));
@@ -174,6 +179,7 @@ int workspace_main(int argc, char** argv) {
   params.seed = seed;
   params.width = width;
   params.height = height;
+  params.min_spacing = min_spacing;
 
   auto textures = load_assets(data, "textures", kAssetMaxSide);
   if (!textures) {
@@ -240,8 +246,9 @@ int workspace_main(int argc, char** argv) {
   // The parameters an image depends on; a resumed run must match them.
   const std::string texture_name =
       params.texture >= 0 ? (*textures)[static_cast<std::size_t>(params.texture)].file : "random";
-  const json key = {{"split", split},           {"variant", variant},      {"seed", seed},
-                    {"resolution", resolution}, {"texture", texture_name}, {"format", 1}};
+  json key = {{"split", split},           {"variant", variant},      {"seed", seed},
+              {"resolution", resolution}, {"texture", texture_name}, {"format", 1}};
+  if (min_spacing > 0) key["min_spacing"] = min_spacing;  // sets made before the option have none
   const fs::path key_path = root / "meta" / "params.json";
   if (fs::exists(key_path)) {
     std::ifstream f(key_path);
@@ -380,7 +387,8 @@ int workspace_main(int argc, char** argv) {
         {"width", width},
         {"height", height},
         {"data", data},
-        {"texture", texture_name}}},
+        {"texture", texture_name},
+        {"min_spacing", min_spacing}}},
       {"camera",
        {{"model", "kannala-brandt fisheye (OpenCV cv::fisheye), pixel centres at i + 0.5"},
         {"fx", cam.fx},

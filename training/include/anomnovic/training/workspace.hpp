@@ -40,6 +40,11 @@ struct WorkspaceParams {
   std::uint64_t seed = 0;
   int width = 1920, height = 1440;
   int texture = 0;  // index of the table texture (the workspace); -1 = random per image
+  // Test scenes: two objects' table positions are at least min_spacing * (size_a + size_b) / 2
+  // apart (sizes are longest sides), e.g. 0.75: side by side, close enough to touch and to
+  // occlude each other in the image, but not on top of each other. 0 (default, the shipped
+  // models' test sets): no constraint; there 55 % of the objects' boxes overlap another's.
+  double min_spacing = 0.0;
 };
 
 // One object placed on the table (table coordinates).
