@@ -6,12 +6,11 @@
 #include <opencv2/imgproc.hpp>
 #include <string>
 
+#include "anomnovic/training/progress.hpp"
+
 namespace anomnovic::training {
 namespace {
 
-double uniform(std::mt19937_64& rng, double lo, double hi) {
-  return std::uniform_real_distribution<double>(lo, hi)(rng);
-}
 bool chance(std::mt19937_64& rng, double p) { return uniform(rng, 0.0, 1.0) < p; }
 
 cv::Matx33d crop_matrix(int w, int h, const AugmentConfig& cfg, std::mt19937_64& rng) {

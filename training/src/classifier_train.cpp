@@ -21,6 +21,7 @@
 #include "anomnovic/runtime/bpe_tokenizer.hpp"
 #include "anomnovic/runtime/worker_pool.hpp"
 #include "anomnovic/training/augment.hpp"
+#include "anomnovic/training/checkpoint.hpp"
 #include "anomnovic/training/progress.hpp"
 #include "anomnovic/training/torch_clip.hpp"
 #include "anomnovic/training/torch_novic.hpp"
@@ -34,10 +35,6 @@ using runtime::Result;
 using runtime::Status;
 
 namespace {
-
-double uniform(std::mt19937_64& rng, double lo, double hi) {
-  return std::uniform_real_distribution<double>(lo, hi)(rng);
-}
 
 // ASCII pieces of one lower-cased text: letter runs, single digits, other non-space runs.
 std::vector<std::string> ascii_pieces(const std::string& t) {
@@ -342,50 +339,25 @@ torch::Tensor to_input(const std::vector<cv::Mat>& crops, const runtime::ClipTow
 
 Result save_checkpoint(const Params& p, torch::optim::Optimizer& opt, const nlohmann::json& state,
                        const std::string& out_dir) {
-  const fs::path dir = fs::path(out_dir) / "checkpoint", tmp = fs::path(out_dir) / "checkpoint.tmp";
-  std::error_code ec;
-  fs::remove_all(tmp, ec);
-  fs::create_directories(tmp, ec);
-  if (ec) return make_error(Status::kIoError, tmp.string() + ": " + ec.message());
-  try {
+  return write_checkpoint_dir(out_dir, state, [&](const fs::path& dir) {
     torch::serialize::OutputArchive wa;
     for (const auto& [k, t] : p.tower) wa.write(k, t.detach());
     for (const auto& [k, t] : p.dec) wa.write(k, t.detach());
-    wa.save_to((tmp / "weights.pt").string());
+    wa.save_to((dir / "weights.pt").string());
     torch::serialize::OutputArchive oa;
     opt.save(oa);
-    oa.save_to((tmp / "optimizer.pt").string());
-  } catch (const std::exception& e) {
-    return make_error(Status::kIoError, tmp.string() + ": cannot save checkpoint: " + e.what());
-  }
-  std::ofstream((tmp / "state.json").string()) << state.dump(2) << "\n";
-  fs::remove_all(dir, ec);
-  fs::rename(tmp, dir, ec);
-  if (ec) return make_error(Status::kIoError, dir.string() + ": " + ec.message());
-  return {};
+    oa.save_to((dir / "optimizer.pt").string());
+  });
 }
 
 Expected<nlohmann::json> load_checkpoint(Params& p, torch::optim::Optimizer& opt,
                                          const ClassifierTrainConfig& cfg) {
-  const fs::path dir = fs::path(cfg.out_dir) / "checkpoint", sp = dir / "state.json";
-  std::ifstream in(sp.string());
-  if (!in) return make_error(Status::kNotFound, sp.string() + ": no checkpoint to resume from");
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(in);
-  } catch (const std::exception& e) {
-    return make_error(Status::kParseError, sp.string() + ": " + e.what());
-  }
-  for (const auto& [k, mine] : {std::pair<const char*, nlohmann::json>{"model", model_json(cfg)},
-                                {"seed", cfg.seed},
-                                {"batch", cfg.batch},
-                                {"samples_per_epoch", cfg.samples_per_epoch}}) {
-    if (j.value(k, nlohmann::json()) != mine) {
-      return make_error(Status::kInvalidArgument, sp.string() + ": checkpoint " + k + " " +
-                                                      j.value(k, nlohmann::json()).dump() +
-                                                      " differs from the requested " + mine.dump());
-    }
-  }
+  auto j = read_checkpoint_state(cfg.out_dir, {{"model", model_json(cfg)},
+                                               {"seed", cfg.seed},
+                                               {"batch", cfg.batch},
+                                               {"samples_per_epoch", cfg.samples_per_epoch}});
+  if (!j) return j.error();
+  const fs::path dir = fs::path(cfg.out_dir) / "checkpoint";
   try {
     torch::NoGradGuard ng;
     torch::serialize::InputArchive wa;

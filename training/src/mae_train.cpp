@@ -14,6 +14,7 @@
 #include <opencv2/imgcodecs.hpp>
 #include <opencv2/imgproc.hpp>
 
+#include "anomnovic/training/checkpoint.hpp"
 #include "anomnovic/training/progress.hpp"
 
 namespace anomnovic::training {
@@ -154,63 +155,30 @@ struct State {
 
 Result save_checkpoint(TorchMae& model, torch::optim::Optimizer& opt, const State& st,
                        const MaeTrainConfig& cfg) {
-  const fs::path dir = fs::path(cfg.out_dir) / "checkpoint";
-  const fs::path tmp = fs::path(cfg.out_dir) / "checkpoint.tmp";
-  std::error_code ec;
-  fs::remove_all(tmp, ec);
-  fs::create_directories(tmp, ec);
-  if (ec) return make_error(Status::kIoError, tmp.string() + ": " + ec.message());
-  try {
+  const nlohmann::json j = {{"epochs_done", st.epochs_done},
+                            {"steps", st.steps},
+                            {"train_seconds", st.train_seconds},
+                            {"seed", cfg.seed},
+                            {"batch", cfg.batch},
+                            {"epochs", cfg.schedule.epochs},
+                            {"schedule_history", st.schedule_history},
+                            {"model", model_json(cfg.model)}};
+  return write_checkpoint_dir(cfg.out_dir, j, [&](const fs::path& dir) {
     torch::serialize::OutputArchive ma;
     model.save(ma);
-    ma.save_to((tmp / "model.pt").string());
+    ma.save_to((dir / "model.pt").string());
     torch::serialize::OutputArchive oa;
     opt.save(oa);
-    oa.save_to((tmp / "optimizer.pt").string());
-  } catch (const std::exception& e) {
-    return make_error(Status::kIoError, tmp.string() + ": cannot save checkpoint: " + e.what());
-  }
-  nlohmann::json j = {{"epochs_done", st.epochs_done},
-                      {"steps", st.steps},
-                      {"train_seconds", st.train_seconds},
-                      {"seed", cfg.seed},
-                      {"batch", cfg.batch},
-                      {"epochs", cfg.schedule.epochs},
-                      {"schedule_history", st.schedule_history},
-                      {"model", model_json(cfg.model)}};
-  std::ofstream((tmp / "state.json").string()) << j.dump(2) << "\n";
-  fs::remove_all(dir, ec);
-  fs::rename(tmp, dir, ec);
-  if (ec) return make_error(Status::kIoError, dir.string() + ": " + ec.message());
-  return {};
+    oa.save_to((dir / "optimizer.pt").string());
+  });
 }
 
 Expected<State> load_checkpoint(TorchMae& model, torch::optim::Optimizer& opt,
                                 const MaeTrainConfig& cfg) {
-  const fs::path dir = fs::path(cfg.out_dir) / "checkpoint";
-  const fs::path sp = dir / "state.json";
-  std::ifstream in(sp.string());
-  if (!in) return make_error(Status::kNotFound, sp.string() + ": no checkpoint to resume from");
-  nlohmann::json j;
-  try {
-    j = nlohmann::json::parse(in);
-  } catch (const std::exception& e) {
-    return make_error(Status::kParseError, sp.string() + ": " + e.what());
-  }
-  const nlohmann::json want = model_json(cfg.model);
-  if (j.value("model", nlohmann::json()) != want) {
-    return make_error(Status::kInvalidArgument, sp.string() + ": checkpoint model " +
-                                                    j.value("model", nlohmann::json()).dump() +
-                                                    " differs from the requested " + want.dump());
-  }
-  for (const auto& [k, mine] :
-       {std::pair<const char*, nlohmann::json>{"seed", cfg.seed}, {"batch", cfg.batch}}) {
-    if (j.value(k, nlohmann::json()) != mine) {
-      return make_error(Status::kInvalidArgument, sp.string() + ": checkpoint " + k + " " +
-                                                      j.value(k, nlohmann::json()).dump() +
-                                                      " differs from the requested " + mine.dump());
-    }
-  }
+  auto loaded = read_checkpoint_state(
+      cfg.out_dir, {{"model", model_json(cfg.model)}, {"seed", cfg.seed}, {"batch", cfg.batch}});
+  if (!loaded) return loaded.error();
+  const nlohmann::json& j = loaded.value();
   // --epochs may change on resume (e.g. to fit a time budget): the schedule of the remaining
   // epochs is computed for the new total; state.json keeps the history.
   if (j.value("epochs", 0) != cfg.schedule.epochs) {
@@ -218,6 +186,7 @@ Expected<State> load_checkpoint(TorchMae& model, torch::optim::Optimizer& opt,
                  "note: checkpoint was trained for a %d-epoch schedule; continuing with %d\n",
                  j.value("epochs", 0), cfg.schedule.epochs);
   }
+  const fs::path dir = fs::path(cfg.out_dir) / "checkpoint";
   try {
     torch::serialize::InputArchive ma;
     ma.load_from((dir / "model.pt").string());

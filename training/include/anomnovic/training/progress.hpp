@@ -1,10 +1,12 @@
-// progress.hpp: small helpers shared by the training commands' progress lines and seeding.
+// progress.hpp: small helpers shared by the training commands: progress lines, seeding and
+// random draws.
 #pragma once
 
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <random>
 #include <string>
 
 namespace anomnovic::training {
@@ -28,6 +30,11 @@ inline std::uint64_t mix(std::uint64_t a, std::uint64_t b) {
   z = (z ^ (z >> 30)) * 0xBF58476D1CE4E5B9ull;
   z = (z ^ (z >> 27)) * 0x94D049BB133111EBull;
   return z ^ (z >> 31);
+}
+
+// U(lo, hi) from rng (std::uniform_real_distribution, so draws are reproducible per seed).
+inline double uniform(std::mt19937_64& rng, double lo, double hi) {
+  return std::uniform_real_distribution<double>(lo, hi)(rng);
 }
 
 }  // namespace anomnovic::training
