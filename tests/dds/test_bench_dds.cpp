@@ -14,6 +14,7 @@
 #include <nlohmann/json.hpp>
 #include <string>
 
+#include "json_schema.hpp"
 #include "random_mae.hpp"
 #include "run_command.hpp"
 #include "test_frames.hpp"
@@ -38,15 +39,7 @@ class BenchDdsTest : public ::testing::Test {
   void TearDown() override { fs::remove_all(dir_); }
   // Validates a JSON file against the schema with python3 jsonschema; exit code 0 = valid.
   anomnovic::testing::RunResult validate(const std::string& json_path) const {
-    const std::string py = dir_ + "/validate.py";
-    std::ofstream(py) << "import json, sys, jsonschema\n"
-                         "schema = json.load(open(sys.argv[1]))\n"
-                         "jsonschema.Draft202012Validator.check_schema(schema)\n"
-                         "jsonschema.validate(json.load(open(sys.argv[2])), schema,\n"
-                         "                    cls=jsonschema.Draft202012Validator)\n"
-                         "print('valid')\n";
-    return anomnovic::testing::run_command("/usr/bin/python3 " + py + " " + kSchema + " " +
-                                           json_path);
+    return anomnovic::testing::validate_json_schema(dir_, kSchema, json_path);
   }
   std::string bench(const std::string& args) const {
     return std::string(ANOMNOVIC_CLI_PATH) + " bench dds --model " + dir_ +

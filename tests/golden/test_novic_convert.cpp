@@ -23,6 +23,7 @@
 
 #include "anomnovic/component/classifier.hpp"
 #include "anomnovic/runtime/novic_decoder.hpp"
+#include "novic_checkpoint.hpp"
 #include "novic_golden.hpp"
 #include "run_command.hpp"
 #include "tiny_classifier.hpp"
@@ -32,33 +33,16 @@ namespace {
 
 namespace fs = std::filesystem;
 
+using testing::fixture_checkpoint;
+using testing::quote;
+using testing::read_json;
 using testing::RunResult;
 
 const std::string kFixture = ANOMNOVIC_NOVIC_FIXTURE_DIR;
 const std::string kBpe = std::string(ANOMNOVIC_CLIP_BPE_DIR) + "/bpe_simple_vocab_16e6.txt.gz";
 
-std::string quote(const std::string& s) { return "'" + s + "'"; }
-
 RunResult run_python(const std::string& args) {
   return testing::run_command(std::string(ANOMNOVIC_TORCH_PYTHON) + " " + args);
-}
-
-// The fixture's checkpoint: the one file under ovod_*/ ending in .model or .train.
-std::string fixture_checkpoint() {
-  if (!fs::is_directory(kFixture)) return "";
-  for (const auto& d : fs::directory_iterator(kFixture)) {
-    if (!d.is_directory() || d.path().filename().string().rfind("ovod_", 0) != 0) continue;
-    for (const auto& f : fs::directory_iterator(d.path())) {
-      const std::string ext = f.path().extension().string();
-      if (ext == ".model" || ext == ".train") return f.path().string();
-    }
-  }
-  return "";
-}
-
-nlohmann::json read_json(const std::string& path) {
-  std::ifstream in(path);
-  return nlohmann::json::parse(in);
 }
 
 class NovicConvertTest : public ::testing::Test {
@@ -68,7 +52,7 @@ class NovicConvertTest : public ::testing::Test {
       GTEST_SKIP() << "no python3 with torch found at configure time (apt-get install "
                       "python3-torch, then re-run cmake)";
     }
-    ckpt_ = fixture_checkpoint();
+    ckpt_ = fixture_checkpoint(kFixture);
     if (ckpt_.empty() || !fs::exists(kBpe)) {
       GTEST_SKIP() << "fixtures missing: " << kFixture << "/ovod_*/*.model or " << kBpe
                    << " (shared/fixtures next to the repo)";

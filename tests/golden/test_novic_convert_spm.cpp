@@ -29,6 +29,7 @@
 
 #include "anomnovic/component/classifier.hpp"
 #include "anomnovic/runtime/bpe_tokenizer.hpp"
+#include "novic_checkpoint.hpp"
 #include "run_command.hpp"
 #include "tiny_classifier.hpp"
 
@@ -37,29 +38,12 @@ namespace {
 
 namespace fs = std::filesystem;
 
+using testing::fixture_checkpoint;
+using testing::quote;
+using testing::read_json;
 using testing::RunResult;
 
 const std::string kFixture = ANOMNOVIC_NOVIC_FIXTURE_DIR;
-
-std::string quote(const std::string& s) { return "'" + s + "'"; }
-
-std::string fixture_checkpoint() {
-  if (!fs::is_directory(kFixture)) return "";
-  for (const auto& d : fs::directory_iterator(kFixture)) {
-    if (!d.is_directory() || d.path().filename().string().rfind("ovod_", 0) != 0) continue;
-    for (const auto& f : fs::directory_iterator(d.path())) {
-      if (f.path().extension() == ".model" || f.path().extension() == ".train") {
-        return f.path().string();
-      }
-    }
-  }
-  return "";
-}
-
-nlohmann::json read_json(const std::string& path) {
-  std::ifstream in(path);
-  return nlohmann::json::parse(in);
-}
 
 std::string slurp(const std::string& path) {
   std::ifstream in(path, std::ios::binary);
@@ -69,13 +53,13 @@ std::string slurp(const std::string& path) {
 class NovicConvertSpmTest : public ::testing::Test {
  protected:
   static void SetUpTestSuite() {
-    if (std::strlen(ANOMNOVIC_TORCH_PYTHON) == 0 || fixture_checkpoint().empty()) return;
+    if (std::strlen(ANOMNOVIC_TORCH_PYTHON) == 0 || fixture_checkpoint(kFixture).empty()) return;
     dir_ = (fs::temp_directory_path() / ("anomnovic_spm_" + std::to_string(getpid()))).string();
     fs::remove_all(dir_);
     fs::create_directories(dir_);
     made_ =
         testing::run_command(std::string(ANOMNOVIC_TORCH_PYTHON) + " " + quote(ANOMNOVIC_MAKE_SPM) +
-                             " " + quote(fixture_checkpoint()) + " " + quote(dir_ + "/in"));
+                             " " + quote(fixture_checkpoint(kFixture)) + " " + quote(dir_ + "/in"));
     if (made_.exit_code == 0) {
       converted_ = convert(dir_ + "/in/spm.model", dir_ + "/model",
                            " --tokenizer-spm " + quote(dir_ + "/in/spiece.model"));
@@ -89,7 +73,7 @@ class NovicConvertSpmTest : public ::testing::Test {
       GTEST_SKIP() << "no python3 with torch found at configure time (apt-get install "
                       "python3-torch python3-sentencepiece, then re-run cmake)";
     }
-    if (fixture_checkpoint().empty()) GTEST_SKIP() << "fixture missing: " << kFixture;
+    if (fixture_checkpoint(kFixture).empty()) GTEST_SKIP() << "fixture missing: " << kFixture;
     ASSERT_EQ(made_.exit_code, 0) << made_.output;
     ASSERT_EQ(converted_.exit_code, 0) << converted_.output;
     expected_ = read_json(dir_ + "/in/expected.json");
@@ -286,7 +270,7 @@ TEST_F(NovicConvertSpmTest, ErrorsNameTheProblem) {
             std::string::npos)
       << r.output;
   // The SentencePiece option for a CLIP-BPE checkpoint.
-  r = convert(fixture_checkpoint(), dir_ + "/bad4",
+  r = convert(fixture_checkpoint(kFixture), dir_ + "/bad4",
               " --tokenizer-spm " + quote(dir_ + "/in/spiece.model"));
   EXPECT_EQ(r.exit_code, 1) << r.output;
   EXPECT_NE(r.output.find("pass --tokenizer-vocab, not --tokenizer-spm"), std::string::npos)

@@ -15,6 +15,7 @@
 
 #include "anomnovic/component/localize.hpp"
 #include "anomnovic/component/localize_config.hpp"
+#include "json_schema.hpp"
 #include "random_mae.hpp"
 #include "run_command.hpp"
 #include "test_frames.hpp"
@@ -49,14 +50,7 @@ class BenchPipeline : public ::testing::Test {
 
   // Validates a JSON file against the schema with python3 jsonschema; exit code 0 = valid.
   anomnovic::testing::RunResult validate(const std::string& json_path) const {
-    const std::string py = path("validate.py");
-    std::ofstream(py) << "import json, sys, jsonschema\n"
-                         "schema = json.load(open(sys.argv[1]))\n"
-                         "jsonschema.Draft202012Validator.check_schema(schema)\n"
-                         "jsonschema.validate(json.load(open(sys.argv[2])), schema,\n"
-                         "                    cls=jsonschema.Draft202012Validator)\n"
-                         "print('valid')\n";
-    return run_command("/usr/bin/python3 " + py + " " + kSchema + " " + json_path);
+    return anomnovic::testing::validate_json_schema(dir_.string(), kSchema, json_path);
   }
 
   fs::path dir_;
