@@ -240,7 +240,10 @@ def bytes_to_unicode():
 class ClipBpe:
     NUM_MERGES = 49152 - 256 - 2
 
+    option = "--tokenizer-vocab"
+
     def __init__(self, path):
+        self.path = path
         try:
             with gzip.open(path, "rt", encoding="utf-8") as f:
                 lines = f.read().split("\n")
@@ -328,7 +331,10 @@ class SigLipSpm:
     For canonical text (all NOVIC nouns) the HF fast tokenizer NOVIC runs gives the same ids.
     """
 
+    option = "--tokenizer-spm"
+
     def __init__(self, path):
+        self.path = path
         try:
             import sentencepiece
         except ImportError as e:
@@ -363,9 +369,6 @@ class SigLipSpm:
 
     def encode(self, text):
         return list(self.sp.EncodeAsIds(self.clean(text)))
-
-    def piece(self, i):
-        return self.sp.IdToPiece(i)
 
 
 # --------------------------------------------------------------------------------------------
@@ -687,12 +690,7 @@ def convert(a):
     if a.tokenizer_spm and not siglip:
         raise ConvertError(f"cfg_flat.embedder_spec = {spec!r}: not a SigLIP model, its targets "
                            "are CLIP BPE tokens: pass --tokenizer-vocab, not --tokenizer-spm")
-    if a.tokenizer_spm:
-        tok = SigLipSpm(a.tokenizer_spm)
-        tok.option, tok.path = "--tokenizer-spm", a.tokenizer_spm
-    else:
-        tok = ClipBpe(a.tokenizer_vocab)
-        tok.option, tok.path = "--tokenizer-vocab", a.tokenizer_vocab
+    tok = SigLipSpm(a.tokenizer_spm) if a.tokenizer_spm else ClipBpe(a.tokenizer_vocab)
     cmap, cunmap = check_target_config(tc, tok)
     model = derive_config(cfg, tc, sd)
     tensors = collect_tensors(sd, model)

@@ -82,7 +82,7 @@ __attribute__((visibility("default"))) int anomnovic_spm_piece(void* h, int id, 
   }
 }
 
-// 0: piece count, 1: eos id, 2: pad id (-1 if none).
+// 0: piece count, 1: eos id.
 __attribute__((visibility("default"))) int anomnovic_spm_info(void* h, int what) {
   const auto* sp = static_cast<sentencepiece::SentencePieceProcessor*>(h);
   switch (what) {
@@ -90,8 +90,6 @@ __attribute__((visibility("default"))) int anomnovic_spm_info(void* h, int what)
       return sp->GetPieceSize();
     case 1:
       return sp->eos_id();
-    case 2:
-      return sp->pad_id();
     default:
       return -1;
   }

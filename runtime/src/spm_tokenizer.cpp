@@ -158,6 +158,5 @@ std::string SpmTokenizer::token_string(int id) const {
 
 int SpmTokenizer::vocab_size() const { return module().info(h_->sp, 0); }
 int SpmTokenizer::eos_id() const { return module().info(h_->sp, 1); }
-int SpmTokenizer::pad_id() const { return module().info(h_->sp, 2); }
 
 }  // namespace anomnovic::runtime

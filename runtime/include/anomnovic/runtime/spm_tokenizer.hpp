@@ -46,8 +46,6 @@ class SpmTokenizer {
   std::string token_string(int id) const;
   int vocab_size() const;
   int eos_id() const;
-  int pad_id() const;  // -1 if the model has no pad piece
-  const std::string& path() const { return path_; }
 
  private:
   struct Handle;
