@@ -384,6 +384,7 @@ struct TorchPipeline {
   std::string decoder_note;
   const runtime::TokenTrie* trie = nullptr;
   int beam = 0;
+  int shifts = 1;  // the pipeline's MAE window ensemble (training::shift_ensemble); size = its map
   std::vector<int> top1;  // guide target of the top beam per crop of the last classify
 };
 
@@ -395,11 +396,13 @@ runtime::Expected<std::unique_ptr<TorchPipeline>> make_torch_pipeline(const Pipe
   if (auto r = load_into_torch(*t->mae, p.config().model_dir); !r) return r.error();
   t->mean = torch::tensor({mc.input_mean[0], mc.input_mean[1], mc.input_mean[2]}).view({3, 1, 1});
   t->std = torch::tensor({mc.input_std[0], mc.input_std[1], mc.input_std[2]}).view({3, 1, 1});
-  auto loc = component::Localizer::configure(p.config().localize, mc.image_size,
-                                             p.config().max_detections);
+  auto loc = component::Localizer::configure(
+      p.config().localize, component::MaeShifts::map_size_for(mc, p.config().localize.mae_zoom),
+      p.config().max_detections);
   if (!loc) return loc.error();
   t->localizer.emplace(std::move(*loc));
-  t->size = mc.image_size;
+  t->shifts = p.config().localize.mae_shifts;
+  t->size = component::MaeShifts::map_size_for(mc, p.config().localize.mae_zoom);
   t->dets.boxes.resize(static_cast<std::size_t>(p.config().max_detections));
   if (p.classifier() != nullptr) {
     t->tower_cfg = p.classifier()->tower_config();
@@ -489,7 +492,7 @@ TorchTimes run_torch(TorchPipeline& t, const component::RgbImage& im) {
                         .unsqueeze(0)
                         .contiguous();
   const auto t1 = Clock::now();
-  torch::Tensor y = t.mae->forward(x).contiguous();
+  torch::Tensor y = training::shift_ensemble(*t.mae, x, t.shifts).contiguous();
   const auto t2 = Clock::now();
   const int n = t.localizer->run(y.data_ptr<float>(), x.data_ptr<float>(), im.width, im.height,
                                  t.dets.boxes.data());

@@ -11,6 +11,7 @@ add_library(anomnovic_component STATIC
   src/eval_command.cpp
   src/localize.cpp
   src/localize_config.cpp
+  src/mae_shifts.cpp
   src/crops.cpp
   src/classifier.cpp
   src/detect_command.cpp

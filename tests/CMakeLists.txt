@@ -161,7 +161,8 @@ if(ANOMNOVIC_WITH_TORCH)
   target_link_libraries(test_torch_mae PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES}
     nlohmann_json::nlohmann_json)
   anomnovic_add_test(test_mae_golden golden golden/test_mae_golden.cpp)
-  target_link_libraries(test_mae_golden PRIVATE anomnovic_torch_mae ${TORCH_LIBRARIES})
+  target_link_libraries(test_mae_golden PRIVATE anomnovic_torch_mae anomnovic::component
+    ${TORCH_LIBRARIES})
   # ClipTower (open_clip and timm SigLIP) vs the libtorch reference at real widths.
   anomnovic_add_test(test_tower_torch golden golden/test_tower_torch.cpp)
   target_link_libraries(test_tower_torch PRIVATE anomnovic_torch_clip anomnovic_alloc_counter

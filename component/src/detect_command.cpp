@@ -19,6 +19,7 @@
 #include "anomnovic/component/classifier.hpp"
 #include "anomnovic/component/coco_eval.hpp"
 #include "anomnovic/component/localize_config.hpp"
+#include "anomnovic/component/mae_shifts.hpp"
 
 namespace anomnovic::component {
 
@@ -250,9 +251,29 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
     std::fprintf(err, "%s: %s\n", tag, rt.error().message.c_str());
     return 2;
   }
+  auto lc = a.localize_config.empty() ? model_localize_config(a.mae_dir)
+                                      : load_localize_config(a.localize_config);
+  if (!lc) {
+    std::fprintf(err, "%s: localization thresholds: %s\n", tag, lc.error().message.c_str());
+    return 1;
+  }
+  if (a.mae_shifts != 0) lc->mae_shifts = a.mae_shifts;
+  if (a.mae_zoom != 0.0f) lc->mae_zoom = a.mae_zoom;
+  auto mae_cfg = runtime::parse_mae_config(a.mae_dir + "/config.json");
+  if (!mae_cfg) {
+    std::fprintf(err, "%s: --mae %s: %s\n", tag, a.mae_dir.c_str(),
+                 mae_cfg.error().message.c_str());
+    return 1;
+  }
+  auto shifts = MaeShifts::configure(*mae_cfg, lc->mae_shifts, lc->mae_zoom);
+  if (!shifts) {
+    std::fprintf(err, "%s: %s\n", tag, shifts.error().message.c_str());
+    return 2;
+  }
   runtime::MaeOptions mo;
   mo.isa = rt->isa;
   mo.placement = rt->placement;
+  mo.max_batch = shifts->batch();
   auto model = runtime::MaeModel::load(a.mae_dir, *rt->pool, mo);
   if (!model) {
     std::fprintf(err, "%s: --mae %s: %s\n", tag, a.mae_dir.c_str(), model.error().message.c_str());
@@ -266,17 +287,13 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
                  tag, a.mae_dir.c_str(), cfg.in_channels, cfg.out_channels);
     return 1;
   }
-  auto lc = a.localize_config.empty() ? model_localize_config(a.mae_dir)
-                                      : load_localize_config(a.localize_config);
-  if (!lc) {
-    std::fprintf(err, "%s: localization thresholds: %s\n", tag, lc.error().message.c_str());
-    return 1;
-  }
-  auto loc = Localizer::configure(*lc, cfg.image_size, a.max_detections);
+  const int map = shifts->map_size();
+  auto loc = Localizer::configure(*lc, map, a.max_detections);
   if (!loc) {
     std::fprintf(err, "%s: %s\n", tag, loc.error().message.c_str());
     return 1;
   }
+  std::vector<float> map_in(static_cast<std::size_t>(3) * map * map);
 
   // Inputs: (path, file name).
   std::vector<std::pair<std::string, std::string>> files;
@@ -370,10 +387,10 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
       failed.push_back({{"id", id}, {"file_name", name}, {"error", image.error().message}});
       continue;
     }
-    to_normalized_chw(*image, cfg.image_size, cfg.input_mean, cfg.input_std, (*model)->input());
-    (*model)->run(1);
+    to_normalized_chw(*image, map, cfg.input_mean, cfg.input_std, map_in.data());
+    shifts->run(**model, map_in.data());
     const int n =
-        loc->run((*model)->output(), (*model)->input(), image->width, image->height, boxes.data());
+        loc->run(shifts->output(), map_in.data(), image->width, image->height, boxes.data());
     images.push_back(
         {{"id", id}, {"file_name", name}, {"width", image->width}, {"height", image->height}});
     if (classifier && n > 0) {
@@ -422,7 +439,7 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
         viz_names.insert(viz_name);
       }
       const RgbImage viz =
-          render_detect_viz(*image, (*model)->output(), cfg, *loc, boxes.data(), n, labels.data());
+          render_detect_viz(*image, shifts->output(), cfg, *loc, boxes.data(), n, labels.data());
       cv::Mat rgb(viz.height, viz.width, CV_8UC3, const_cast<std::uint8_t*>(viz.pixels.data()));
       cv::Mat bgr;
       cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
@@ -486,6 +503,14 @@ void add_detect_command(CLI::App* app, int* exit_code) {
   cmd->add_option("--localize", args->localize_config,
                   "Localization thresholds (JSON, docs/localization.md; default: the MAE "
                   "directory's localize.json if present, else the built-in defaults)");
+  cmd->add_option("--mae-shifts", args->mae_shifts,
+                  "MAE shift ensemble per axis: k^2 copies shifted by patch/k, averaged (default: "
+                  "the localization config's mae_shifts; 1 = off)")
+      ->check(CLI::Range(1, 16));
+  cmd->add_option("--mae-zoom", args->mae_zoom,
+                  "MAE map zoom: the frame squash-resized to round(S * zoom)^2 and covered by "
+                  "overlapping MAE windows (default: the localization config's mae_zoom; 1 = off)")
+      ->check(CLI::Range(1.0, 4.0));
   cmd->add_option("--max-detections", args->max_detections, "Boxes per image (default 100)")
       ->check(CLI::Range(1, 100000));
   cmd->add_option("--classifier", args->classifier,

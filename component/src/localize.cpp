@@ -167,6 +167,12 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   if (!(std::isfinite(cfg.min_score) && cfg.min_score >= 0.0f)) {
     return range_error("min_score", cfg.min_score, "[0, inf)");
   }
+  if (cfg.mae_shifts < 1 || cfg.mae_shifts > 16) {
+    return range_error("mae_shifts", cfg.mae_shifts, "[1, 16]");
+  }
+  if (!(std::isfinite(cfg.mae_zoom) && cfg.mae_zoom >= 1.0f && cfg.mae_zoom <= 4.0f)) {
+    return range_error("mae_zoom", cfg.mae_zoom, "[1, 4]");
+  }
 
   Localizer l;
   l.cfg_ = cfg;

@@ -97,9 +97,28 @@ runtime::Expected<Pipeline> Pipeline::configure(const PipelineConfig& config) {
                                std::string(tag) + ": cpus / threads: " + pool.error().message);
   }
   p.pool_ = std::move(*pool);
+  // The localization config's own range check first: mae_shifts sizes the MAE batch.
+  if (auto probe = Localizer::configure(config.localize, 16, 1); !probe) {
+    return runtime::make_error(probe.error().code,
+                               std::string(tag) + ": localize: " + probe.error().message);
+  }
   runtime::MaeOptions mo;
   mo.isa = p.isa_;
   mo.placement = config.placement;
+  {
+    auto mc = runtime::parse_mae_config(config.model_dir + "/config.json");
+    if (!mc) {
+      return runtime::make_error(mc.error().code, std::string(tag) + ": model " + config.model_dir +
+                                                      ": " + mc.error().message);
+    }
+    auto shifts = MaeShifts::configure(*mc, config.localize.mae_shifts, config.localize.mae_zoom);
+    if (!shifts) {
+      return runtime::make_error(shifts.error().code,
+                                 std::string(tag) + ": localize: " + shifts.error().message);
+    }
+    p.shifts_.emplace(std::move(*shifts));
+  }
+  mo.max_batch = p.shifts_->batch();
   auto model = runtime::MaeModel::load(config.model_dir, *p.pool_, mo);
   if (!model) {
     return runtime::make_error(
@@ -115,14 +134,16 @@ runtime::Expected<Pipeline> Pipeline::configure(const PipelineConfig& config) {
             "/config.json: expected in_channels 3 and out_channels 5 (RGB, table, anomaly), got " +
             std::to_string(mc.in_channels) + " and " + std::to_string(mc.out_channels));
   }
-  auto loc = Localizer::configure(config.localize, mc.image_size, config.max_detections);
+  const int map = p.shifts_->map_size();
+  auto loc = Localizer::configure(config.localize, map, config.max_detections);
   if (!loc) {
     return runtime::make_error(loc.error().code,
                                std::string(tag) + ": localize: " + loc.error().message);
   }
   p.localizer_.emplace(std::move(*loc));
-  auto pre = SquashPreprocessor::configure(mc.image_size, mc.input_mean, mc.input_std,
-                                           config.max_frame_width, config.max_frame_height);
+  p.map_in_.assign(static_cast<std::size_t>(3) * map * map, 0.0f);
+  auto pre = SquashPreprocessor::configure(map, mc.input_mean, mc.input_std, config.max_frame_width,
+                                           config.max_frame_height);
   if (!pre)
     return runtime::make_error(pre.error().code, tag + std::string(": ") + pre.error().message);
   p.pre_.emplace(std::move(*pre));
@@ -160,11 +181,11 @@ ProcessStatus Pipeline::process(const FrameView& frame, Detections& out) noexcep
     return ProcessStatus::kSmallOutput;
   }
   const auto t0 = clock::now();
-  if (!pre_->run(frame, model_->input())) return ProcessStatus::kBadFrame;
+  if (!pre_->run(frame, map_in_.data())) return ProcessStatus::kBadFrame;
   const auto t1 = clock::now();
-  model_->run(1);
+  shifts_->run(*model_, map_in_.data());
   const auto t2 = clock::now();
-  const int n = localizer_->run(model_->output(), model_->input(), frame.width, frame.height,
+  const int n = localizer_->run(shifts_->output(), map_in_.data(), frame.width, frame.height,
                                 out.boxes.data());
   const auto t3 = clock::now();
   out.frame_width = frame.width;

@@ -28,6 +28,8 @@ TEST(LocalizeConfigJson, RoundTripKeepsEveryField) {
   c.score_floor = 0.1f;
   c.use_mask_iou = true;
   c.min_score = 0.05f;
+  c.mae_shifts = 4;
+  c.mae_zoom = 1.41f;
   const std::string text = localize_config_to_json(c);
   EXPECT_NE(text.find("\"table_threshold\": 0.3,"), std::string::npos) << text;  // shortest form
   auto back = parse_localize_config(text, "x.json");
@@ -36,6 +38,8 @@ TEST(LocalizeConfigJson, RoundTripKeepsEveryField) {
   EXPECT_EQ(back->table_filter_border, FilterBorder::kZero);
   EXPECT_TRUE(back->use_mask_iou);
   EXPECT_FLOAT_EQ(back->recon_channel_weight[1], 0.224f);
+  EXPECT_EQ(back->mae_shifts, 4);
+  EXPECT_FLOAT_EQ(back->mae_zoom, 1.41f);
 }
 
 TEST(LocalizeConfigJson, PartialFileOverridesOnlyItsKeys) {
@@ -65,6 +69,10 @@ TEST(LocalizeConfigJson, ErrorsNameFileKeyAndValue) {
   expect_error(R"({"use_mask_iou": 1})", "true or false");
   expect_error(R"({"connectivity": 6})", "connectivity");  // the Localizer's range check
   expect_error(R"({"anomaly_threshold": 1.5})", "anomaly_threshold");
+  expect_error(R"({"mae_shifts": 2.5})", "\"mae_shifts\": expected an integer, got 2.5");
+  expect_error(R"({"mae_shifts": 0})", "mae_shifts: expected a value in [1, 16], got 0");
+  expect_error(R"({"mae_zoom": "big"})", "\"mae_zoom\": expected a number, got \"big\"");
+  expect_error(R"({"mae_zoom": 0.5})", "mae_zoom: expected a value in [1, 4]");
 }
 
 TEST(LocalizeConfigJson, ModelDirectoryFileIsOptionalButChecked) {

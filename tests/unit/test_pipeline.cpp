@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <cmath>
 #include <cstring>
 #include <filesystem>
 #include <opencv2/core.hpp>
@@ -278,6 +279,94 @@ TEST_F(PipelineTest, ProcessAllocatesNothing) {
               component::ProcessStatus::kOk);
   }
   EXPECT_EQ(counter.allocations(), 0u);
+}
+
+// The shift ensemble (mae_shifts.hpp) inside the pipeline: k^2 MAE copies per frame, still no
+// allocation, same bits for the same frame, and boxes from the averaged maps (not the plain
+// MAE's, checked on the maps themselves).
+TEST_F(PipelineTest, ShiftEnsembleAllocatesNothingAndIsDeterministic) {
+  cfg_.localize.mae_shifts = 2;
+  auto p = component::Pipeline::configure(cfg_);
+  ASSERT_TRUE(p) << p.error().message;
+  component::Detections d1 = p->make_detections(), d2 = p->make_detections();
+  std::vector<std::uint8_t> a = pattern_rgb(640, 480, 1), b = random_bytes(300 * 200, 2);
+  const component::FrameView fa{640, 480, PixelFormat::kRgb8, 640 * 3, a.data()};
+  ASSERT_EQ(p->process(fa, d1), component::ProcessStatus::kOk);
+  EXPECT_GT(d1.count, 0) << "thresholds give no boxes on the random model: the test is void";
+  {
+    anomnovic::testing::AllocCounter counter;
+    for (int i = 0; i < 20; ++i) {
+      ASSERT_EQ(p->process(fa, d2), component::ProcessStatus::kOk);
+      ASSERT_EQ(p->process({300, 200, PixelFormat::kMono8, 300, b.data()}, d2),
+                component::ProcessStatus::kOk);
+    }
+    EXPECT_EQ(counter.allocations(), 0u);
+  }
+  ASSERT_EQ(p->process(fa, d2), component::ProcessStatus::kOk);
+  ASSERT_EQ(d1.count, d2.count);
+  for (int i = 0; i < d1.count; ++i) {
+    // Field by field: the struct's padding bytes are not part of the result.
+    const component::Box &x = d1.boxes[i], &y = d2.boxes[i];
+    EXPECT_TRUE(x.x == y.x && x.y == y.y && x.w == y.w && x.h == y.h && x.score == y.score &&
+                x.source == y.source)
+        << i;
+  }
+  // The localizer saw the ensemble's maps: its anomaly probability differs from the plain
+  // MAE's (batch item 0 of the model's output) somewhere on the table.
+  const std::size_t plane =
+      static_cast<std::size_t>(p->mae_config().image_size) * p->mae_config().image_size;
+  const float* plain_logit = p->model().output() + 4 * plane;
+  const auto pa = p->localizer().anomaly_prob();
+  const auto table = p->localizer().table_mask();
+  int differ = 0;
+  for (std::size_t i = 0; i < plane; ++i) {
+    if (!table[i]) continue;
+    const float plain = 1.0f / (1.0f + std::exp(-plain_logit[i]));
+    differ += std::fabs(plain - pa[i]) > 1e-4f;
+  }
+  EXPECT_GT(differ, 0);
+
+  // Zoomed map (64 -> 96 px, 2 x 2 windows of 64, each with the 2 x 2 shifts): the Localizer
+  // runs on the 96 x 96 map, still without allocating.
+  {
+    auto cz = cfg_;
+    cz.localize.mae_zoom = 1.5f;
+    auto pz = component::Pipeline::configure(cz);
+    ASSERT_TRUE(pz) << pz.error().message;
+    EXPECT_EQ(pz->localizer().map_size(), 96);
+    component::Detections dz = pz->make_detections();
+    ASSERT_EQ(pz->process(fa, dz), component::ProcessStatus::kOk);
+    const int first = dz.count;
+    const component::Box first_box = dz.boxes[0];
+    anomnovic::testing::AllocCounter counter;
+    for (int i = 0; i < 10; ++i) {
+      ASSERT_EQ(pz->process({300, 200, PixelFormat::kMono8, 300, b.data()}, dz),
+                component::ProcessStatus::kOk);
+      ASSERT_EQ(pz->process(fa, dz), component::ProcessStatus::kOk);
+    }
+    EXPECT_EQ(counter.allocations(), 0u);
+    ASSERT_EQ(dz.count, first);
+    ASSERT_GT(first, 0);
+    EXPECT_TRUE(dz.boxes[0].x == first_box.x && dz.boxes[0].w == first_box.w &&
+                dz.boxes[0].score == first_box.score);
+  }
+
+  auto c = cfg_;
+  c.localize.mae_zoom = 5.0f;
+  auto ez = component::Pipeline::configure(c);
+  ASSERT_FALSE(ez);
+  EXPECT_NE(ez.error().message.find("mae_zoom"), std::string::npos) << ez.error().message;
+  c = cfg_;
+  c.localize.mae_shifts = 3;  // does not divide the patch size 16
+  auto e = component::Pipeline::configure(c);
+  ASSERT_FALSE(e);
+  EXPECT_NE(e.error().message.find("mae_shifts: expected a divisor of the patch size 16"),
+            std::string::npos)
+      << e.error().message;
+  c.localize.mae_shifts = 0;
+  e = component::Pipeline::configure(c);
+  ASSERT_FALSE(e);
+  EXPECT_NE(e.error().message.find("mae_shifts"), std::string::npos) << e.error().message;
 }
 
 TEST_F(PipelineTest, BadFramesAndConfigErrors) {

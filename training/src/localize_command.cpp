@@ -10,6 +10,8 @@
 //     Localizer's open parameters, maximising class-agnostic COCO AP + AP50 (`anomnovic eval
 //     --class-agnostic`'s numbers) over the whole set. The paper's values (9x9 filter, merge
 //     IoU 0.65, "multiple" = 2) stay fixed.
+// With --shifts k the MAE's maps are those of the k x k shift ensemble (mae_shifts.hpp), and the
+// written config carries mae_shifts = k so that detect and the pipeline run the same ensemble.
 // Writes the best LocalizeConfig as JSON (--out, normally <model>/localize.json) with the
 // provenance under "_tuned_on", and every evaluated configuration with its AP to --report.
 #include <CLI/CLI.hpp>
@@ -28,6 +30,7 @@
 #include "anomnovic/component/image_io.hpp"
 #include "anomnovic/component/localize.hpp"
 #include "anomnovic/component/localize_config.hpp"
+#include "anomnovic/component/mae_shifts.hpp"
 #include "anomnovic/runtime/mae.hpp"
 #include "anomnovic/training/commands.hpp"
 
@@ -85,6 +88,8 @@ int localize_main(int argc, char** argv) {
   CLI::App app{"Tune the localization thresholds of a trained MAE on a validation set", "localize"};
   std::string mae_dir, set_dir, out, report;
   int passes = 2;
+  int shifts = 1;
+  double zoom = 1.0;
   component::RuntimeOptions rt_opts;
   app.add_option("--mae", mae_dir, "MAE model directory")->required();
   app.add_option("--set", set_dir,
@@ -94,6 +99,12 @@ int localize_main(int argc, char** argv) {
       ->required();
   app.add_option("--report", report, "every evaluated configuration with its AP (JSON)");
   app.add_option("--passes", passes, "coordinate-descent passes")->capture_default_str();
+  app.add_option("--shifts", shifts,
+                 "MAE shift ensemble per axis (1: off; k: k^2 copies shifted by patch/k)")
+      ->capture_default_str();
+  app.add_option("--zoom", zoom,
+                 "MAE map zoom: the frame at round(S * zoom)^2, covered by overlapping windows")
+      ->capture_default_str();
   component::add_runtime_options(&app, &rt_opts);
   try {
     app.parse(argc, argv);
@@ -101,6 +112,10 @@ int localize_main(int argc, char** argv) {
     return app.exit(e) == 0 ? 0 : 2;
   }
   const char* tag = "anomnovic-train localize";
+  if (shifts < 1 || shifts > 16) {
+    std::fprintf(stderr, "%s: --shifts: expected [1, 16], got %d\n", tag, shifts);
+    return 2;
+  }
   auto rt = component::resolve_runtime(rt_opts);
   if (!rt) {
     std::fprintf(stderr, "%s: %s\n", tag, rt.error().message.c_str());
@@ -109,6 +124,18 @@ int localize_main(int argc, char** argv) {
   runtime::MaeOptions mo;
   mo.isa = rt->isa;
   mo.placement = rt->placement;
+  auto probe_cfg = runtime::parse_mae_config(mae_dir + "/config.json");
+  if (!probe_cfg) {
+    std::fprintf(stderr, "%s: --mae %s: %s\n", tag, mae_dir.c_str(),
+                 probe_cfg.error().message.c_str());
+    return 1;
+  }
+  auto ens = component::MaeShifts::configure(*probe_cfg, shifts, zoom);
+  if (!ens) {
+    std::fprintf(stderr, "%s: %s\n", tag, ens.error().message.c_str());
+    return 2;
+  }
+  mo.max_batch = ens->batch();
   auto model = runtime::MaeModel::load(mae_dir, *rt->pool, mo);
   if (!model) {
     std::fprintf(stderr, "%s: --mae %s: %s\n", tag, mae_dir.c_str(), model.error().message.c_str());
@@ -121,8 +148,9 @@ int localize_main(int argc, char** argv) {
     std::fprintf(stderr, "%s: %s\n", tag, gt.error().message.c_str());
     return 1;
   }
-  const int s = cfg.image_size;
+  const int s = ens->map_size();  // the maps the Localizer sees
   const std::size_t plane = static_cast<std::size_t>(s) * s;
+  std::vector<float> map_in(3 * plane);
 
   // 1. The MAE once per image.
   std::vector<Cached> cache;
@@ -136,12 +164,12 @@ int localize_main(int argc, char** argv) {
       std::fprintf(stderr, "%s: %s\n", tag, img.error().message.c_str());
       return 1;
     }
-    component::to_normalized_chw(*img, s, cfg.input_mean, cfg.input_std, (*model)->input());
-    (*model)->run(1);
+    component::to_normalized_chw(*img, s, cfg.input_mean, cfg.input_std, map_in.data());
+    ens->run(**model, map_in.data());
     Cached c;
     c.id = im.id, c.width = img->width, c.height = img->height;
-    c.out.assign((*model)->output(), (*model)->output() + 5 * plane);
-    c.in.assign((*model)->input(), (*model)->input() + 3 * plane);
+    c.out.assign(ens->output(), ens->output() + 5 * plane);
+    c.in = map_in;
     // Normal-table error samples: table prob > 0.5, outside every GT box (in map pixels).
     std::vector<std::uint8_t> inside(plane, 0);
     for (const auto& a : gt->annotations) {
@@ -180,6 +208,8 @@ int localize_main(int argc, char** argv) {
   // 2. Coordinate descent.
   LocalizeConfig best;
   best.recon_scale = static_cast<float>(scales[1]);
+  best.mae_shifts = shifts;
+  best.mae_zoom = static_cast<float>(zoom);
   nlohmann::json evals = nlohmann::json::array();
   auto record = [&](const LocalizeConfig& lc, const Score& sc) {
     evals.push_back({{"config", nlohmann::json::parse(component::localize_config_to_json(lc))},
@@ -197,22 +227,24 @@ int localize_main(int argc, char** argv) {
   };
   const std::vector<Axis> axes = {
       {"table_threshold",
-       {0.3, 0.4, 0.5, 0.6, 0.7},
+       {0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9},
        [](LocalizeConfig& c, double v) { c.table_threshold = float(v); }},
       {"anomaly_threshold",
-       {0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8},
+       {0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95},
        [](LocalizeConfig& c, double v) { c.anomaly_threshold = float(v); }},
       {"recon_scale", scales, [](LocalizeConfig& c, double v) { c.recon_scale = float(v); }},
       {"recon_threshold",
        {0.3, 0.5, 0.7, 0.9, 0.99},
        [](LocalizeConfig& c, double v) { c.recon_threshold = float(v); }},
       {"connectivity", {4, 8}, [](LocalizeConfig& c, double v) { c.connectivity = int(v); }},
-      {"min_area", {2, 4, 8, 16, 32}, [](LocalizeConfig& c, double v) { c.min_area = int(v); }},
+      {"min_area",
+       {2, 4, 8, 16, 32, 64, 128},
+       [](LocalizeConfig& c, double v) { c.min_area = int(v); }},
       {"multi_intersect_frac",
        {0.3, 0.5, 0.7, 0.9},
        [](LocalizeConfig& c, double v) { c.multi_intersect_frac = float(v); }},
       {"score_floor",
-       {0.1, 0.3, 0.5, 0.7, 1.0},
+       {0.0, 0.05, 0.1, 0.3, 0.5, 0.7, 1.0},
        [](LocalizeConfig& c, double v) { c.score_floor = float(v); }},
       {"use_mask_iou", {0, 1}, [](LocalizeConfig& c, double v) { c.use_mask_iou = v != 0; }},
   };

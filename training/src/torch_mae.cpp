@@ -385,4 +385,45 @@ Result export_mae(const TorchMae& m, const MaeConfig& cfg, const std::string& di
   return {};
 }
 
+torch::Tensor shift_ensemble(TorchMae& m, const torch::Tensor& x, int per_axis) {
+  namespace F = torch::nn::functional;
+  const MaeConfig& c = m.config();
+  const std::int64_t s = c.image_size, r = x.size(3);
+  if (per_axis == 1 && r == s) return m.forward(x);
+  const std::int64_t step = c.patch_size / per_axis;
+  const std::int64_t n = (r - s + s - 1) / s + 1;
+  std::vector<std::int64_t> axis;
+  for (std::int64_t t = 0; t < n; ++t) {
+    const std::int64_t b = n == 1 ? 0 : std::llround(double(t) * (r - s) / (n - 1));
+    for (int i = 0; i < per_axis; ++i) axis.push_back(b - i * step);
+  }
+  const std::int64_t pad = s;  // enough for any origin in [-patch, r - s]
+  const torch::Tensor padded =
+      F::pad(x, F::PadFuncOptions({pad, pad, pad, pad}).mode(torch::kReplicate));
+  std::vector<torch::Tensor> copies;
+  for (std::int64_t oy : axis) {
+    for (std::int64_t ox : axis) {
+      copies.push_back(padded.slice(2, pad + oy, pad + oy + s).slice(3, pad + ox, pad + ox + s));
+    }
+  }
+  torch::Tensor y = m.forward(torch::cat(copies, 0));  // [copies, C, S, S]
+  y.slice(1, 3, 5).sigmoid_();
+  // Accumulate on the padded canvas, then crop to the map.
+  torch::Tensor sum = torch::zeros({1, y.size(1), r + 2 * pad, r + 2 * pad});
+  torch::Tensor count = torch::zeros({1, 1, r + 2 * pad, r + 2 * pad});
+  std::int64_t b = 0;
+  for (std::int64_t oy : axis) {
+    for (std::int64_t ox : axis) {
+      sum.slice(2, pad + oy, pad + oy + s).slice(3, pad + ox, pad + ox + s) += y.slice(0, b, b + 1);
+      count.slice(2, pad + oy, pad + oy + s).slice(3, pad + ox, pad + ox + s) += 1.0;
+      ++b;
+    }
+  }
+  torch::Tensor mean =
+      (sum / count.clamp_min(1.0)).slice(2, pad, pad + r).slice(3, pad, pad + r).contiguous();
+  const double lo = 1.0 / (1.0 + std::exp(16.0));
+  mean.slice(1, 3, 5).copy_(torch::logit(mean.slice(1, 3, 5).clamp(lo, 1.0 - lo)).clamp(-16, 16));
+  return mean;
+}
+
 }  // namespace anomnovic::training

@@ -56,6 +56,9 @@ struct DetectCommandArgs {
   // Localization thresholds (localize_config.hpp); empty: <mae_dir>/localize.json if it exists,
   // else LocalizeConfig{}. A bad file is a fatal error (exit 1) naming the file and key.
   std::string localize_config;
+  // MAE shift ensemble per axis (mae_shifts.hpp); 0: the localization config's mae_shifts.
+  int mae_shifts = 0;
+  float mae_zoom = 0.0f;  // MAE map zoom (mae_shifts.hpp); 0: the localization config's mae_zoom
   int max_detections = 100;
   std::string classifier;  // classifier model directory; empty: class-agnostic
   std::string classes;     // prompted class list (needs classifier)

@@ -85,6 +85,15 @@ struct LocalizeConfig {
   float score_floor = 0.5f;           // score' = score * max(score_floor, best IoU); 1 disables
   bool use_mask_iou = false;          // best IoU from segmentations instead of boxes
   float min_score = 0.0f;             // drop boxes with score' below this
+  // Not a Localizer step: the MAE shift ensemble per axis that produces the maps (mae_shifts.hpp;
+  // 1 = the plain MAE, k = k^2 copies shifted by patch / k). It belongs with the thresholds
+  // because they are tuned on its maps. Callers that run the MAE (Pipeline, `anomnovic detect`,
+  // `anomnovic-train localize`) apply it; the Localizer only range-checks it.
+  int mae_shifts = 1;
+  // Also for the MAE's callers: the ensemble's zoom (mae_shifts.hpp): the frame is squash-resized
+  // to an R x R map, R = round(S * mae_zoom), covered by overlapping MAE windows; the Localizer
+  // then runs on R x R maps (min_area is in map pixels). 1 = the MAE's own size.
+  float mae_zoom = 1.0f;
 };
 
 // A connected component in map pixels (debug / tests): box [x0, x1) x [y0, y1).

@@ -12,6 +12,8 @@
 //
 // process() does no heap allocation, takes no lock and does not throw. It runs the MAE on the
 // pipeline's worker pool; the calling thread is worker 0. One process() at a time.
+// The MAE runs as the window ensemble of localize.mae_shifts / mae_zoom (mae_shifts.hpp; 1 / 1 =
+// the plain MAE); the frame is preprocessed to that ensemble's map size.
 // Preprocessing is SquashPreprocessor (preprocess.hpp), the same code `anomnovic detect` runs
 // through to_normalized_chw, so a frame gives the boxes detect gives for the same pixels.
 //
@@ -31,6 +33,7 @@
 
 #include "anomnovic/component/classifier.hpp"
 #include "anomnovic/component/localize.hpp"
+#include "anomnovic/component/mae_shifts.hpp"
 #include "anomnovic/component/preprocess.hpp"
 #include "anomnovic/runtime/mae.hpp"
 #include "anomnovic/runtime/status.hpp"
@@ -40,7 +43,7 @@ namespace anomnovic::component {
 
 struct PipelineConfig {
   std::string model_dir;       // MAE model directory (config.json + model.safetensors)
-  LocalizeConfig localize;     // thresholds etc. (docs/localization.md)
+  LocalizeConfig localize;     // thresholds etc. (docs/localization.md), incl. mae_shifts
   int max_detections = 32;     // boxes per frame, >= 1
   int max_frame_width = 1920;  // largest accepted frame, pixels
   int max_frame_height = 1080;
@@ -140,6 +143,8 @@ class Pipeline {
   std::unique_ptr<runtime::WorkerPool> pool_;
   std::unique_ptr<runtime::MaeModel> model_;
   std::optional<Localizer> localizer_;
+  std::optional<MaeShifts> shifts_;
+  std::vector<float> map_in_;  // [3][R][R] the preprocessed frame at the ensemble's map size
   std::optional<SquashPreprocessor> pre_;
   std::unique_ptr<Classifier> classifier_;
 };

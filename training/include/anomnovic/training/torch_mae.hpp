@@ -114,6 +114,15 @@ torch::Tensor unpatchify(const torch::Tensor& tokens, int patch_size, int channe
 // Exact inverse: image [B, C, g*p, g*p] -> tokens [B, g*g, p*p*C].
 torch::Tensor patchify(const torch::Tensor& image, int patch_size);
 
+// The test-time window ensemble of component::MaeShifts (mae_shifts.hpp) in torch ops, written
+// from that header's definition as a reference: x [1, C, R, R] (R = round(S * zoom)) ->
+// [1, out_channels, R, R]. Windows: n = ceil((R - S) / S) + 1 origins per axis evenly spaced
+// over [0, R - S] (rounded), each minus i * patch / per_axis for i < per_axis; a window is cut
+// from x replicate-padded on every side; map pixel (u, v) averages the window outputs that
+// cover it, RGB directly and channels 3, 4 as sigmoid probabilities, returned as logits of the
+// mean clamped to +-16. per_axis 1 with R = S is m.forward(x).
+torch::Tensor shift_ensemble(TorchMae& m, const torch::Tensor& x, int per_axis);
+
 // Writes dir/model.safetensors (every named parameter, F32, in named_parameters() order)
 // and dir/config.json ("architecture": "mae_vit", sizes, encoder/decoder, mlp_ratio,
 // layer_norm_eps, input_mean, input_std), creating dir if missing. An Error names the
