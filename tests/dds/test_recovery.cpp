@@ -494,8 +494,11 @@ TEST_F(RecoveryTest, SubscriberThatLeavesAndRejoinsReceivesDetectionsAgain) {
     std::vector<vision_msgs::msg::Detection2DArray> again;
     ASSERT_GE(wait_for_frame_id(sub, "rejoin", &again, 15s), 0.0)
         << "nothing received after rejoining";
+    // GE, not GT: the frame whose processing set last_before_rejoin may still be in the writer
+    // when the reader comes back (its write follows the counter update), and is then delivered
+    // legitimately. Older ones would be a replay of what was published while it was away.
     for (const auto& m : again) {
-      EXPECT_GT(m.header().stamp().sec(), last_before_rejoin)
+      EXPECT_GE(m.header().stamp().sec(), last_before_rejoin)
           << "a detection of a frame processed while the subscriber was away";
     }
     expect_consistent(again, "rejoin");
