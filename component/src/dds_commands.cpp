@@ -608,6 +608,7 @@ struct DemoArgs {
   std::string cpus;
   int domain = -1;
   int max_detections = 32;
+  std::string localize;  // thresholds JSON; empty: <model>/localize.json
 };
 
 struct Series {
@@ -657,8 +658,12 @@ int demo_command(const DemoArgs& a) {
   cfg.domain_id = a.domain >= 0 ? a.domain : 100 + static_cast<int>(getpid() % 100);
   cfg.participant_profile = std::string(qos::kParticipantLoopback);
   cfg.pipeline.model_dir = a.model;
-  if (auto lc = model_localize_config(a.model); !lc) {
-    std::fprintf(stderr, "%s: --model %s: %s\n", tag, a.model.c_str(), lc.error().message.c_str());
+  if (auto lc =
+          a.localize.empty() ? model_localize_config(a.model) : load_localize_config(a.localize);
+      !lc) {
+    std::fprintf(stderr, "%s: %s %s: %s\n", tag, a.localize.empty() ? "--model" : "--localize",
+                 a.localize.empty() ? a.model.c_str() : a.localize.c_str(),
+                 lc.error().message.c_str());
     return 1;
   } else {
     cfg.pipeline.localize = *lc;
@@ -882,6 +887,9 @@ void add_dds_commands(CLI::App* app, int* exit_code) {
   demo->add_option("--cpus", da->cpus, "pin the workers, e.g. 0-1");
   demo->add_option("--domain", da->domain, "DDS domain id (default: 100 + pid % 100)");
   demo->add_option("--max-detections", da->max_detections, "boxes per frame");
+  demo->add_option("--localize", da->localize,
+                   "localization thresholds JSON (default: the model's localize.json; e.g. its "
+                   "localize-plain.json for one MAE pass per frame)");
   demo->callback([da, exit_code] { *exit_code = demo_command(*da); });
 }
 
