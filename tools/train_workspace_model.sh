@@ -33,12 +33,18 @@ env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE OMP_WAIT_POLICY=PASSIVE OPENBLAS_NU
   --epochs "$epochs" --warmup-epochs 3 --batch 32 --blr 4e-3 --seed 1 --threads 2 "${resume[@]}"
 
 echo "== tune the localization thresholds on the validation set"
-$bin/anomnovic-train localize --mae "$work/mae/model" --set "$work/val" \
-  --out "$work/mae/model/localize.json" --report "$work/localize_report.json" --threads 2
+# localize.json: the MAE window ensemble (2 x 2 sub-patch shifts on a 1.41x zoomed map, 16 MAE
+# passes a frame; docs/localization.md); localize-plain.json: one MAE pass, for tight latency.
+$bin/anomnovic-train localize --mae "$work/mae/model" --set "$work/val" --shifts 2 --zoom 1.41 \
+  --passes 3 --out "$work/mae/model/localize.json" --report "$work/localize_report.json" \
+  --threads 2
+$bin/anomnovic-train localize --mae "$work/mae/model" --set "$work/val" --shifts 1 --zoom 1 \
+  --passes 3 --out "$work/mae/model/localize-plain.json" \
+  --report "$work/localize_plain_report.json" --threads 2
 
 echo "== evaluate on the test set"
 $bin/anomnovic detect --mae "$work/mae/model" --images "$work/test/images" \
   --out "$work/test_dets.json" --threads 2
 $bin/anomnovic eval --gt "$work/test/gt.json" --dets "$work/test_dets.json" --class-agnostic \
   --json "$work/test_eval.json" --plots "$work/test_plots"
-echo "model: $work/mae/model (copy config.json, model.safetensors, localize.json to models/)"
+echo "model: $work/mae/model (copy config.json, model.safetensors, localize.json, localize-plain.json to models/)"
