@@ -140,6 +140,12 @@ target_compile_definitions(test_novic_convert PRIVATE
   ANOMNOVIC_CLIP_BPE_DIR="${PROJECT_SOURCE_DIR}/../shared/fixtures/clip-bpe")
 
 # tools/safetensors_to_f16.py (shipped model directories stored as F16).
+# tools/box_breakdown.py: hit / merged / fragment / missed objects and match / partial / spurious
+# detections (python3 standard library only).
+anomnovic_add_test(test_box_breakdown unit unit/test_box_breakdown.cpp)
+target_link_libraries(test_box_breakdown PRIVATE nlohmann_json::nlohmann_json)
+target_compile_definitions(test_box_breakdown PRIVATE
+  ANOMNOVIC_BREAKDOWN_TOOL="${PROJECT_SOURCE_DIR}/tools/box_breakdown.py")
 anomnovic_add_test(test_safetensors_f16 unit unit/test_safetensors_f16.cpp)
 target_compile_definitions(test_safetensors_f16 PRIVATE
   ANOMNOVIC_TORCH_PYTHON="${ANOMNOVIC_TORCH_PYTHON}"
