@@ -396,13 +396,12 @@ runtime::Expected<std::unique_ptr<TorchPipeline>> make_torch_pipeline(const Pipe
   if (auto r = load_into_torch(*t->mae, p.config().model_dir); !r) return r.error();
   t->mean = torch::tensor({mc.input_mean[0], mc.input_mean[1], mc.input_mean[2]}).view({3, 1, 1});
   t->std = torch::tensor({mc.input_std[0], mc.input_std[1], mc.input_std[2]}).view({3, 1, 1});
-  auto loc = component::Localizer::configure(
-      p.config().localize, component::MaeShifts::map_size_for(mc, p.config().localize.mae_zoom),
-      p.config().max_detections);
+  t->shifts = p.shifts().per_axis();
+  t->size = p.shifts().map_size();
+  auto loc =
+      component::Localizer::configure(p.config().localize, t->size, p.config().max_detections);
   if (!loc) return loc.error();
   t->localizer.emplace(std::move(*loc));
-  t->shifts = p.config().localize.mae_shifts;
-  t->size = component::MaeShifts::map_size_for(mc, p.config().localize.mae_zoom);
   t->dets.boxes.resize(static_cast<std::size_t>(p.config().max_detections));
   if (p.classifier() != nullptr) {
     t->tower_cfg = p.classifier()->tower_config();

@@ -259,27 +259,17 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
   }
   if (a.mae_shifts != 0) lc->mae_shifts = a.mae_shifts;
   if (a.mae_zoom != 0.0f) lc->mae_zoom = a.mae_zoom;
-  auto mae_cfg = runtime::parse_mae_config(a.mae_dir + "/config.json");
-  if (!mae_cfg) {
-    std::fprintf(err, "%s: --mae %s: %s\n", tag, a.mae_dir.c_str(),
-                 mae_cfg.error().message.c_str());
-    return 1;
-  }
-  auto shifts = MaeShifts::configure(*mae_cfg, lc->mae_shifts, lc->mae_zoom);
-  if (!shifts) {
-    std::fprintf(err, "%s: %s\n", tag, shifts.error().message.c_str());
-    return 2;
-  }
   runtime::MaeOptions mo;
   mo.isa = rt->isa;
   mo.placement = rt->placement;
-  mo.max_batch = shifts->batch();
-  auto model = runtime::MaeModel::load(a.mae_dir, *rt->pool, mo);
+  auto model = load_mae_with_shifts(a.mae_dir, *rt->pool, mo, lc->mae_shifts, lc->mae_zoom);
   if (!model) {
     std::fprintf(err, "%s: --mae %s: %s\n", tag, a.mae_dir.c_str(), model.error().message.c_str());
     return 1;
   }
-  const runtime::MaeConfig& cfg = (*model)->config();
+  MaeShifts& shifts = model->shifts;
+  runtime::MaeModel& mae = *model->model;
+  const runtime::MaeConfig& cfg = mae.config();
   if (cfg.in_channels != 3 || cfg.out_channels != 5) {
     std::fprintf(err,
                  "%s: %s/config.json: expected in_channels 3 and out_channels 5 (RGB, table, "
@@ -287,7 +277,7 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
                  tag, a.mae_dir.c_str(), cfg.in_channels, cfg.out_channels);
     return 1;
   }
-  const int map = shifts->map_size();
+  const int map = shifts.map_size();
   auto loc = Localizer::configure(*lc, map, a.max_detections);
   if (!loc) {
     std::fprintf(err, "%s: %s\n", tag, loc.error().message.c_str());
@@ -388,9 +378,9 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
       continue;
     }
     to_normalized_chw(*image, map, cfg.input_mean, cfg.input_std, map_in.data());
-    shifts->run(**model, map_in.data());
+    shifts.run(mae, map_in.data());
     const int n =
-        loc->run(shifts->output(), map_in.data(), image->width, image->height, boxes.data());
+        loc->run(shifts.output(), map_in.data(), image->width, image->height, boxes.data());
     images.push_back(
         {{"id", id}, {"file_name", name}, {"width", image->width}, {"height", image->height}});
     if (classifier && n > 0) {
@@ -439,7 +429,7 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
         viz_names.insert(viz_name);
       }
       const RgbImage viz =
-          render_detect_viz(*image, shifts->output(), cfg, *loc, boxes.data(), n, labels.data());
+          render_detect_viz(*image, shifts.output(), cfg, *loc, boxes.data(), n, labels.data());
       cv::Mat rgb(viz.height, viz.width, CV_8UC3, const_cast<std::uint8_t*>(viz.pixels.data()));
       cv::Mat bgr;
       cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);

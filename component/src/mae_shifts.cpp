@@ -15,10 +15,6 @@ constexpr float kMaxLogit = 16.0f;
 float sigmoid(float x) noexcept { return 1.0f / (1.0f + std::exp(-x)); }
 }  // namespace
 
-int MaeShifts::map_size_for(const runtime::MaeConfig& config, double zoom) noexcept {
-  return static_cast<int>(std::lround(config.image_size * zoom));
-}
-
 runtime::Expected<MaeShifts> MaeShifts::configure(const runtime::MaeConfig& config, int per_axis,
                                                   double zoom) {
   const int p = config.patch_size;
@@ -40,7 +36,7 @@ runtime::Expected<MaeShifts> MaeShifts::configure(const runtime::MaeConfig& conf
   MaeShifts m;
   m.k_ = per_axis;
   m.s_ = config.image_size;
-  m.r_ = std::max(map_size_for(config, zoom), m.s_);
+  m.r_ = std::max(static_cast<int>(std::lround(config.image_size * zoom)), m.s_);
   m.in_ch_ = config.in_channels;
   m.out_ch_ = config.out_channels;
   const int s = m.s_, r = m.r_;
@@ -144,6 +140,20 @@ void MaeShifts::run(runtime::MaeModel& model, const float* in) noexcept {
     }
   }
   out_ptr_ = acc_.data();
+}
+
+runtime::Expected<MaeWithShifts> load_mae_with_shifts(const std::string& dir,
+                                                      runtime::WorkerPool& pool,
+                                                      runtime::MaeOptions options, int per_axis,
+                                                      double zoom) {
+  auto config = runtime::parse_mae_config(dir + "/config.json");
+  if (!config) return config.error();
+  auto shifts = MaeShifts::configure(*config, per_axis, zoom);
+  if (!shifts) return shifts.error();
+  options.max_batch = shifts->batch();
+  auto model = runtime::MaeModel::load(dir, pool, options);
+  if (!model) return model.error();
+  return MaeWithShifts{std::move(*model), std::move(*shifts)};
 }
 
 }  // namespace anomnovic::component

@@ -97,35 +97,18 @@ runtime::Expected<Pipeline> Pipeline::configure(const PipelineConfig& config) {
                                std::string(tag) + ": cpus / threads: " + pool.error().message);
   }
   p.pool_ = std::move(*pool);
-  // The localization config's own range check first: mae_shifts sizes the MAE batch.
-  if (auto probe = Localizer::configure(config.localize, 16, 1); !probe) {
-    return runtime::make_error(probe.error().code,
-                               std::string(tag) + ": localize: " + probe.error().message);
-  }
   runtime::MaeOptions mo;
   mo.isa = p.isa_;
   mo.placement = config.placement;
-  {
-    auto mc = runtime::parse_mae_config(config.model_dir + "/config.json");
-    if (!mc) {
-      return runtime::make_error(mc.error().code, std::string(tag) + ": model " + config.model_dir +
-                                                      ": " + mc.error().message);
-    }
-    auto shifts = MaeShifts::configure(*mc, config.localize.mae_shifts, config.localize.mae_zoom);
-    if (!shifts) {
-      return runtime::make_error(shifts.error().code,
-                                 std::string(tag) + ": localize: " + shifts.error().message);
-    }
-    p.shifts_.emplace(std::move(*shifts));
-  }
-  mo.max_batch = p.shifts_->batch();
-  auto model = runtime::MaeModel::load(config.model_dir, *p.pool_, mo);
+  auto model = load_mae_with_shifts(config.model_dir, *p.pool_, mo, config.localize.mae_shifts,
+                                    config.localize.mae_zoom);
   if (!model) {
     return runtime::make_error(
         model.error().code,
         std::string(tag) + ": model " + config.model_dir + ": " + model.error().message);
   }
-  p.model_ = std::move(*model);
+  p.model_ = std::move(model->model);
+  p.shifts_.emplace(std::move(model->shifts));
   const runtime::MaeConfig& mc = p.model_->config();
   if (mc.in_channels != 3 || mc.out_channels != 5) {
     return runtime::make_error(

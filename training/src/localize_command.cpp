@@ -10,8 +10,8 @@
 //     Localizer's open parameters, maximising class-agnostic COCO AP + AP50 (`anomnovic eval
 //     --class-agnostic`'s numbers) over the whole set. The paper's values (9x9 filter, merge
 //     IoU 0.65, "multiple" = 2) stay fixed.
-// With --shifts k the MAE's maps are those of the k x k shift ensemble (mae_shifts.hpp), and the
-// written config carries mae_shifts = k so that detect and the pipeline run the same ensemble.
+// With --shifts k / --zoom z the MAE's maps are those of its window ensemble (mae_shifts.hpp), and
+// the written config carries mae_shifts / mae_zoom so that detect and the pipeline run the same.
 // Writes the best LocalizeConfig as JSON (--out, normally <model>/localize.json) with the
 // provenance under "_tuned_on", and every evaluated configuration with its AP to --report.
 #include <CLI/CLI.hpp>
@@ -112,10 +112,6 @@ int localize_main(int argc, char** argv) {
     return app.exit(e) == 0 ? 0 : 2;
   }
   const char* tag = "anomnovic-train localize";
-  if (shifts < 1 || shifts > 16) {
-    std::fprintf(stderr, "%s: --shifts: expected [1, 16], got %d\n", tag, shifts);
-    return 2;
-  }
   auto rt = component::resolve_runtime(rt_opts);
   if (!rt) {
     std::fprintf(stderr, "%s: %s\n", tag, rt.error().message.c_str());
@@ -124,31 +120,20 @@ int localize_main(int argc, char** argv) {
   runtime::MaeOptions mo;
   mo.isa = rt->isa;
   mo.placement = rt->placement;
-  auto probe_cfg = runtime::parse_mae_config(mae_dir + "/config.json");
-  if (!probe_cfg) {
-    std::fprintf(stderr, "%s: --mae %s: %s\n", tag, mae_dir.c_str(),
-                 probe_cfg.error().message.c_str());
-    return 1;
-  }
-  auto ens = component::MaeShifts::configure(*probe_cfg, shifts, zoom);
-  if (!ens) {
-    std::fprintf(stderr, "%s: %s\n", tag, ens.error().message.c_str());
-    return 2;
-  }
-  mo.max_batch = ens->batch();
-  auto model = runtime::MaeModel::load(mae_dir, *rt->pool, mo);
+  auto model = component::load_mae_with_shifts(mae_dir, *rt->pool, mo, shifts, zoom);
   if (!model) {
     std::fprintf(stderr, "%s: --mae %s: %s\n", tag, mae_dir.c_str(), model.error().message.c_str());
     return 1;
   }
-  const runtime::MaeConfig& cfg = (*model)->config();
+  component::MaeShifts& ens = model->shifts;
+  const runtime::MaeConfig& cfg = model->model->config();
   const std::string gt_path = (fs::path(set_dir) / "gt.json").string();
   auto gt = component::load_coco_gt(gt_path);
   if (!gt) {
     std::fprintf(stderr, "%s: %s\n", tag, gt.error().message.c_str());
     return 1;
   }
-  const int s = ens->map_size();  // the maps the Localizer sees
+  const int s = ens.map_size();  // the maps the Localizer sees
   const std::size_t plane = static_cast<std::size_t>(s) * s;
   std::vector<float> map_in(3 * plane);
 
@@ -165,10 +150,10 @@ int localize_main(int argc, char** argv) {
       return 1;
     }
     component::to_normalized_chw(*img, s, cfg.input_mean, cfg.input_std, map_in.data());
-    ens->run(**model, map_in.data());
+    ens.run(*model->model, map_in.data());
     Cached c;
     c.id = im.id, c.width = img->width, c.height = img->height;
-    c.out.assign(ens->output(), ens->output() + 5 * plane);
+    c.out.assign(ens.output(), ens.output() + 5 * plane);
     c.in = map_in;
     // Normal-table error samples: table prob > 0.5, outside every GT box (in map pixels).
     std::vector<std::uint8_t> inside(plane, 0);

@@ -10,9 +10,9 @@
 // origins evenly spaced from 0 to R - S), each with the k x k shifts: objects cover z times more
 // patches. All copies run as one batch (batch()).
 //
-//   auto sh = MaeShifts::configure(model->config(), 2, 1.0);  // allocates; max_batch >= batch()
-//   sh->run(*model, normalized_chw_RxR);                      // per frame: no alloc/lock/throw
-//   loc.run(sh->output(), normalized_chw_RxR, w, h, boxes);   // Localizer of map_size() R
+//   auto m = load_mae_with_shifts(dir, pool, options, 2, 1.41);  // model sized for the batch
+//   m->shifts.run(*m->model, normalized_chw_RxR);      // per frame: no alloc/lock/throw
+//   loc.run(m->shifts.output(), normalized_chw_RxR, w, h, boxes);  // Localizer of map_size() R
 //
 // Copy with window origin (ox, oy) (a window origin minus the shift (i, j) * step) is
 // J(x, y) = I(clamp(ox + x), clamp(oy + y)) (edge pixels replicated outside the map), so its
@@ -23,6 +23,8 @@
 // model's own output).
 #pragma once
 
+#include <memory>
+#include <string>
 #include <vector>
 
 #include "anomnovic/runtime/mae.hpp"
@@ -36,8 +38,6 @@ class MaeShifts {
   // max_batch >= batch().
   static runtime::Expected<MaeShifts> configure(const runtime::MaeConfig& config, int per_axis,
                                                 double zoom = 1.0);
-  // The map side R for this config and zoom (the preprocessing size and the Localizer's map).
-  static int map_size_for(const runtime::MaeConfig& config, double zoom) noexcept;
 
   int per_axis() const noexcept { return k_; }
   int map_size() const noexcept { return r_; }
@@ -66,5 +66,17 @@ class MaeShifts {
   std::vector<float> inv_count_;  // [R][R] 1 / number of copies covering each pixel
   const float* out_ptr_ = nullptr;
 };
+
+// An MAE loaded with the batch its ensemble needs (options.max_batch is overridden).
+struct MaeWithShifts {
+  std::unique_ptr<runtime::MaeModel> model;
+  MaeShifts shifts;
+};
+// Reads dir/config.json, configures the ensemble, then loads dir with max_batch =
+// shifts.batch(). Errors are those of parse_mae_config, MaeShifts::configure or MaeModel::load.
+runtime::Expected<MaeWithShifts> load_mae_with_shifts(const std::string& dir,
+                                                      runtime::WorkerPool& pool,
+                                                      runtime::MaeOptions options, int per_axis,
+                                                      double zoom);
 
 }  // namespace anomnovic::component

@@ -129,6 +129,7 @@ class Pipeline {
 
   const runtime::MaeConfig& mae_config() const noexcept { return model_->config(); }
   const Localizer& localizer() const noexcept { return *localizer_; }
+  const MaeShifts& shifts() const noexcept { return *shifts_; }  // the MAE window ensemble
   const runtime::MaeModel& model() const noexcept { return *model_; }
   const PipelineConfig& config() const noexcept { return config_; }
   kernels::Isa isa() const noexcept { return isa_; }
