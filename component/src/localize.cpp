@@ -167,6 +167,12 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   if (!(std::isfinite(cfg.min_score) && cfg.min_score >= 0.0f)) {
     return range_error("min_score", cfg.min_score, "[0, inf)");
   }
+  if (cfg.split_depth < 0 || cfg.split_depth > 64) {
+    return range_error("split_depth", cfg.split_depth, "[0, 64]");
+  }
+  if (cfg.split_rise < 0 || cfg.split_rise > 64) {
+    return range_error("split_rise", cfg.split_rise, "[0, 64]");
+  }
   if (cfg.mae_shifts < 1 || cfg.mae_shifts > 16) {
     return range_error("mae_shifts", cfg.mae_shifts, "[1, 16]");
   }
@@ -195,22 +201,144 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   }
   l.queue_.assign(n, 0);
   l.values_.assign(n, 0.0f);
+  if (cfg.split_depth > 0) {
+    l.dist_.assign(n, 0);
+    l.part_.assign(n, -1);
+    l.queue2_.assign(n, 0);
+    l.part_start_.assign(mc + 1, 0);
+    l.part_fill_.assign(mc, 0);
+    l.core_peak_.assign(n, 0);
+  }
   if (cfg.use_mask_iou) l.inter_.assign(mc * mc, 0);
   l.cands_.assign(2 * mc, Cand{});
   l.drop_.assign(2 * mc, 0);
   return l;
 }
 
+namespace {
+constexpr std::int32_t kUnseen = -1, kVisiting = -2, kRejected = -3;
+constexpr int kDx[8] = {1, -1, 0, 0, 1, -1, 1, -1};
+constexpr int kDy[8] = {0, 0, 1, -1, 1, -1, -1, 1};
+}  // namespace
+
+void Localizer::emit(int type, const std::int32_t* pixels, int area, const float* score,
+                     std::int32_t* labels) noexcept {
+  std::int32_t id = kRejected;
+  if (area >= cfg_.min_area) {
+    if (n_comps_[type] < cfg_.max_components) {
+      id = n_comps_[type]++;
+    } else {
+      ++dropped_;
+    }
+  }
+  for (int i = 0; i < area; ++i) labels[pixels[i]] = id;
+  if (id < 0) return;
+  const int s = size_;
+  int x0 = s, y0 = s, x1 = -1, y1 = -1;
+  for (int i = 0; i < area; ++i) {
+    const int px = pixels[i] % s, py = pixels[i] / s;
+    x0 = std::min(x0, px), x1 = std::max(x1, px);
+    y0 = std::min(y0, py), y1 = std::max(y1, py);
+    values_[i] = score[pixels[i]];
+  }
+  Component& c = comps_[type][id];
+  c.x0 = x0, c.y0 = y0, c.x1 = x1 + 1, c.y1 = y1 + 1;
+  c.area = area;
+  c.score = localize_detail::lower_half_mean(values_.data(), area);
+}
+
+int Localizer::split_cores(int area, int x0, int y0, int x1, int y1,
+                           const std::int32_t* labels) noexcept {
+  const int s = size_;
+  const std::int32_t* pix = queue_.data();
+  std::int32_t* d = dist_.data();
+  std::int32_t* part = part_.data();
+  // Chamfer distance (3 per axis step, 4 per diagonal) to the nearest pixel outside the
+  // component; everything outside the bounding box (and the map) is outside.
+  auto in = [&](int x, int y) {
+    return x >= x0 && x <= x1 && y >= y0 && y <= y1 && labels[y * s + x] == kVisiting;
+  };
+  auto at = [&](int x, int y) { return in(x, y) ? d[y * s + x] : 0; };
+  constexpr std::int32_t kFar = 1 << 28;
+  for (int i = 0; i < area; ++i) d[pix[i]] = kFar, part[pix[i]] = -1;
+  for (int y = y0; y <= y1; ++y) {
+    for (int x = x0; x <= x1; ++x) {
+      if (!in(x, y)) continue;
+      std::int32_t& v = d[y * s + x];
+      v = std::min(
+          {v, at(x - 1, y) + 3, at(x, y - 1) + 3, at(x - 1, y - 1) + 4, at(x + 1, y - 1) + 4});
+    }
+  }
+  for (int y = y1; y >= y0; --y) {
+    for (int x = x1; x >= x0; --x) {
+      if (!in(x, y)) continue;
+      std::int32_t& v = d[y * s + x];
+      v = std::min(
+          {v, at(x + 1, y) + 3, at(x, y + 1) + 3, at(x + 1, y + 1) + 4, at(x - 1, y + 1) + 4});
+    }
+  }
+  // Cores: connected sets of pixels with distance >= split_depth, labelled in the component's
+  // BFS order; their pixels end up in queue2_[0, tail) as the sources of the geodesic BFS.
+  const std::int32_t deep = 3 * cfg_.split_depth;
+  const int nn = cfg_.connectivity;
+  std::int32_t* q = queue2_.data();
+  int tail = 0, cores = 0;
+  for (int i = 0; i < area; ++i) {
+    const int p0 = pix[i];
+    if (d[p0] < deep || part[p0] >= 0) continue;
+    int head = tail;
+    q[tail++] = p0;
+    part[p0] = cores;
+    std::int32_t peak = 0;
+    while (head < tail) {
+      const int p = q[head++];
+      peak = std::max(peak, d[p]);
+      const int px = p % s, py = p / s;
+      for (int k = 0; k < nn; ++k) {
+        const int qx = px + kDx[k], qy = py + kDy[k];
+        if (!in(qx, qy)) continue;
+        const int r = qy * s + qx;
+        if (d[r] >= deep && part[r] < 0) part[r] = cores, q[tail++] = r;
+      }
+    }
+    core_peak_[cores++] = peak;
+  }
+  if (cores < 2) return cores;
+  // Cores that do not rise split_rise above the cut are no seeds; the others are renumbered.
+  if (cfg_.split_rise > 0) {
+    const std::int32_t high = deep + 3 * cfg_.split_rise;
+    int seeds = 0;
+    for (int k = 0; k < cores; ++k) core_peak_[k] = core_peak_[k] >= high ? seeds++ : -1;
+    if (seeds < 2) return seeds;
+    int kept = 0;
+    for (int i = 0; i < tail; ++i) {
+      const int p = q[i];
+      part[p] = core_peak_[part[p]];
+      if (part[p] >= 0) q[kept++] = p;
+    }
+    tail = kept;
+    cores = seeds;
+  }
+  // Geodesic Voronoi: a multi-source BFS from every core pixel over the component.
+  for (int head = 0; head < tail;) {
+    const int p = q[head++];
+    const int px = p % s, py = p / s;
+    for (int k = 0; k < nn; ++k) {
+      const int qx = px + kDx[k], qy = py + kDy[k];
+      if (!in(qx, qy)) continue;
+      const int r = qy * s + qx;
+      if (part[r] < 0) part[r] = part[p], q[tail++] = r;
+    }
+  }
+  return cores;
+}
+
 void Localizer::components(int type, const std::uint8_t* mask, const float* score) noexcept {
   const int s = size_;
   std::int32_t* labels = labels_[type].data();
   std::int32_t* queue = queue_.data();
-  constexpr std::int32_t kUnseen = -1, kVisiting = -2, kRejected = -3;
   std::fill(labels, labels + static_cast<std::size_t>(s) * s, kUnseen);
-  int& nc = n_comps_[type];
-  nc = 0;
-  static constexpr int kDx[8] = {1, -1, 0, 0, 1, -1, 1, -1};
-  static constexpr int kDy[8] = {0, 0, 1, -1, 1, -1, -1, 1};
+  n_comps_[type] = 0;
   const int nn = cfg_.connectivity;
   for (int p0 = 0; p0 < s * s; ++p0) {
     if (!mask[p0] || labels[p0] != kUnseen) continue;
@@ -234,21 +362,26 @@ void Localizer::components(int type, const std::uint8_t* mask, const float* scor
       }
     }
     const int area = tail;
-    std::int32_t id = kRejected;
-    if (area >= cfg_.min_area) {
-      if (nc < cfg_.max_components) {
-        id = nc++;
-      } else {
-        ++dropped_;
-      }
+    const int cores = cfg_.split_depth > 0 && area >= cfg_.min_area
+                          ? split_cores(area, x0, y0, x1, y1, labels)
+                          : 0;
+    if (cores < 2 || cores > cfg_.max_components) {
+      emit(type, queue, area, score, labels);
+      continue;
     }
-    for (int i = 0; i < area; ++i) labels[queue[i]] = id;
-    if (id < 0) continue;
-    for (int i = 0; i < area; ++i) values_[i] = score[queue[i]];
-    Component& c = comps_[type][id];
-    c.x0 = x0, c.y0 = y0, c.x1 = x1 + 1, c.y1 = y1 + 1;
-    c.area = area;
-    c.score = localize_detail::lower_half_mean(values_.data(), area);
+    // Group the pixels by part (counting sort, stable in BFS order), then emit part by part.
+    std::int32_t* start = part_start_.data();
+    std::fill_n(start, cores + 1, 0);
+    const std::int32_t* part = part_.data();
+    for (int i = 0; i < area; ++i) ++start[part[queue[i]] + 1];
+    for (int k = 0; k < cores; ++k) start[k + 1] += start[k];
+    std::int32_t* grouped = queue2_.data();
+    std::int32_t* fill = part_fill_.data();
+    std::copy_n(start, cores, fill);
+    for (int i = 0; i < area; ++i) grouped[fill[part[queue[i]]]++] = queue[i];
+    for (int k = 0; k < cores; ++k) {
+      emit(type, grouped + start[k], start[k + 1] - start[k], score, labels);
+    }
   }
 }
 

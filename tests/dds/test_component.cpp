@@ -541,7 +541,7 @@ model: {mae: models/m}
 pipeline: {max_detections: 5, threads: 2, cpus: [0, 1], placement: static,
            max_frame_width: 800, max_frame_height: 600}
 localize: {table_threshold: 0.4, connectivity: 4, recon_channel_weight: [0.2, 0.3, 0.4],
-           mae_shifts: 2, mae_zoom: 1.41}
+           mae_shifts: 2, mae_zoom: 1.41, split_depth: 4, split_rise: 1}
 health: {stale_after_s: 3}
 )";
   auto c = component::parse_node_config(yaml, "/etc/anomnovic/node.yaml");
@@ -559,6 +559,8 @@ health: {stale_after_s: 3}
   EXPECT_FLOAT_EQ(c->pipeline.localize.recon_channel_weight[2], 0.4f);
   EXPECT_EQ(c->pipeline.localize.mae_shifts, 2);
   EXPECT_FLOAT_EQ(c->pipeline.localize.mae_zoom, 1.41f);
+  EXPECT_EQ(c->pipeline.localize.split_depth, 4);
+  EXPECT_EQ(c->pipeline.localize.split_rise, 1);
   EXPECT_DOUBLE_EQ(c->stale_after_s, 3.0);
 }
 
@@ -581,6 +583,7 @@ TEST(NodeConfigYaml, EveryBadFieldIsNamed) {
       {"model: {mae: m}\nlocalize: {connectivity: 6}\n", "connectivity"},
       {"model: {mae: m}\nlocalize: {mae_shifts: 0}\n", "mae_shifts"},
       {"model: {mae: m}\nlocalize: {mae_zoom: 9}\n", "mae_zoom"},
+      {"model: {mae: m}\nlocalize: {split_depth: -2}\n", "split_depth"},
       {"model: {mae: m}\nlocalize: {recon_channel_weight: [1, 2]}\n",
        "localize.recon_channel_weight"},
       {"model: {mae: m}\nhealth: {stale_after_s: 0}\n", "health.stale_after_s"},

@@ -39,6 +39,12 @@ struct Maps {
   void anomaly(int x0, int y0, int x1, int y1, float logit = 10.0f) {
     fill(4, x0, y0, x1, y1, logit);
   }
+  // Anomalous disc (x - cx)^2 + (y - cy)^2 <= r^2.
+  void disc(int cx, int cy, int r) {
+    for (int y = cy - r; y <= cy + r; ++y)
+      for (int x = cx - r; x <= cx + r; ++x)
+        if ((x - cx) * (x - cx) + (y - cy) * (y - cy) <= r * r) at(4, x, y) = 10.0f;
+  }
   // Reconstruction error: channel 0 differs from the (zero) input by `err`.
   void recon(int x0, int y0, int x1, int y1, float err) { fill(0, x0, y0, x1, y1, err); }
   int size;
@@ -407,6 +413,115 @@ TEST(Localize, ComponentCapIsCounted) {
   EXPECT_EQ(l.dropped_components(), 2);
 }
 
+// --- step 5b: splitting components at their necks ---------------------------------------------
+
+// Two discs of radius 10 joined by a 3-px bridge: one component until split_depth cuts the
+// bridge; then each disc comes back as its own box, the bridge shared at its midpoint.
+TEST(LocalizeSplit, TouchingDiscsComeApartAtTheNeck) {
+  Maps m(64);
+  m.disc(16, 32, 10);
+  m.disc(44, 32, 10);
+  m.anomaly(24, 31, 37, 34);
+  LocalizeConfig cfg = small_config();
+  Box boxes[16];
+  Localizer whole = make(cfg, 64);
+  ASSERT_EQ(whole.run(m.out.data(), m.in.data(), 64, 64, boxes), 1);
+  EXPECT_FLOAT_EQ(boxes[0].x, 6.0f);
+  EXPECT_FLOAT_EQ(boxes[0].w, 49.0f);
+  cfg.split_depth = 4;
+  Localizer split = make(cfg, 64);
+  ASSERT_EQ(split.run(m.out.data(), m.in.data(), 64, 64, boxes), 2);
+  ASSERT_EQ(split.mask_components().size(), 2u);
+  const Component& a = split.mask_components()[0];  // raster order of the first pixel: left disc
+  const Component& b = split.mask_components()[1];
+  EXPECT_EQ(a.x0, 6);
+  EXPECT_EQ(b.x1, 55);
+  EXPECT_EQ(a.y0, 22);
+  EXPECT_EQ(a.y1, 43);
+  EXPECT_EQ(b.y0, 22);
+  EXPECT_EQ(b.y1, 43);
+  EXPECT_EQ(a.x1, b.x0);  // the parts tile the component
+  EXPECT_GE(a.x1, 29);
+  EXPECT_LE(a.x1, 31);
+  EXPECT_EQ(a.area + b.area, whole.mask_components()[0].area);
+}
+
+// A convex blob has one core at any depth; deeper than its half-width it has none. Either way it
+// stays one box.
+TEST(LocalizeSplit, ConvexBlobStaysWhole) {
+  Maps m(64);
+  m.anomaly(10, 20, 40, 40);  // 30 x 20
+  for (int depth : {2, 4, 9, 12}) {
+    LocalizeConfig cfg = small_config();
+    cfg.split_depth = depth;
+    Localizer l = make(cfg, 64);
+    Box boxes[16];
+    ASSERT_EQ(l.run(m.out.data(), m.in.data(), 64, 64, boxes), 1) << depth;
+    EXPECT_FLOAT_EQ(boxes[0].x, 10.0f);
+    EXPECT_FLOAT_EQ(boxes[0].y, 20.0f);
+    EXPECT_FLOAT_EQ(boxes[0].w, 30.0f);
+    EXPECT_FLOAT_EQ(boxes[0].h, 20.0f);
+  }
+}
+
+// A big disc (r 12) and a small one (r 5, deepest pixel 16 chamfer units = 5.3 px) on a bridge:
+// at split_depth 4 both have cores; split_rise 2 (cut + 2 px = 18 units) leaves the small one
+// without a seed, so nothing is split; split_rise 1 (15 units) keeps both.
+TEST(LocalizeSplit, RiseIgnoresShallowCores) {
+  Maps m(64);
+  m.disc(18, 32, 12);
+  m.disc(46, 32, 5);
+  m.anomaly(28, 31, 43, 34);
+  LocalizeConfig cfg = small_config();
+  cfg.split_depth = 4;
+  Box boxes[16];
+  for (auto [rise, want] : {std::pair{0, 2}, std::pair{1, 2}, std::pair{2, 1}, std::pair{8, 1}}) {
+    cfg.split_rise = rise;
+    Localizer l = make(cfg, 64);
+    EXPECT_EQ(l.run(m.out.data(), m.in.data(), 64, 64, boxes), want) << "split_rise " << rise;
+  }
+}
+
+// Parts are components of their own: under min_area they are dropped like any other, and the
+// kept part's box no longer reaches over the dropped one.
+TEST(LocalizeSplit, PartsUnderMinAreaAreDropped) {
+  Maps m(64);
+  m.disc(18, 32, 12);
+  m.disc(46, 32, 5);
+  m.anomaly(28, 31, 43, 34);
+  LocalizeConfig cfg = small_config();
+  cfg.min_area = 200;  // the big disc has 441 px, the small part about 100
+  Box boxes[16];
+  Localizer whole = make(cfg, 64);
+  ASSERT_EQ(whole.run(m.out.data(), m.in.data(), 64, 64, boxes), 1);
+  EXPECT_FLOAT_EQ(boxes[0].x + boxes[0].w, 52.0f);
+  cfg.split_depth = 4;
+  Localizer split = make(cfg, 64);
+  ASSERT_EQ(split.run(m.out.data(), m.in.data(), 64, 64, boxes), 1);
+  EXPECT_FLOAT_EQ(boxes[0].x, 6.0f);
+  EXPECT_LT(boxes[0].x + boxes[0].w, 40.0f);
+}
+
+// Splitting the reconstruction mask works the same way, and the split parts take part in the
+// cross-type dedupe like unsplit components (here each recon part merges with its mask box).
+TEST(LocalizeSplit, ReconComponentsSplitAndMerge) {
+  Maps m(64);
+  m.disc(16, 32, 10);
+  m.disc(44, 32, 10);
+  m.anomaly(24, 31, 37, 34);
+  for (int y = 0; y < 64; ++y)
+    for (int x = 0; x < 64; ++x)
+      if (m.at(4, x, y) > 0) m.at(0, x, y) = 2.0f;  // the same shape as reconstruction error
+  LocalizeConfig cfg = small_config();
+  cfg.split_depth = 4;
+  Localizer l = make(cfg, 64);
+  Box boxes[16];
+  ASSERT_EQ(l.run(m.out.data(), m.in.data(), 64, 64, boxes), 2);
+  EXPECT_EQ(l.recon_components().size(), 2u);
+  EXPECT_EQ(boxes[0].source, BoxSource::kMerged);
+  EXPECT_EQ(boxes[1].source, BoxSource::kMerged);
+}
+
 TEST(Localize, ConfigErrorsNameTheField) {
   LocalizeConfig cfg;
   cfg.connectivity = 6;
@@ -438,18 +553,39 @@ TEST(Localize, NoHeapAllocationPerFrame) {
     }
     frames.push_back(std::move(m));
   }
+  for (int f = 0; f < 4; ++f) {  // touching pairs for the split (step 5b)
+    frames[f].disc(30 + 10 * f, 180, 9);
+    frames[f].disc(52 + 10 * f, 180, 9);
+    frames[f].anomaly(36 + 10 * f, 179, 47 + 10 * f, 182);
+  }
   LocalizeConfig cfg;
   cfg.use_mask_iou = true;  // exercises the intersection matrix too
+  LocalizeConfig split = cfg;
+  split.split_depth = 3;
+  split.split_rise = 1;
   Localizer l = make(cfg, s, 32);
-  Box boxes[32];
-  int total = 0;
+  Localizer ls = make(split, s, 32);
+  Box boxes[32], again[32];
+  int total = 0, total_split = 0;
+  bool same = true;
   testing::AllocCounter counter;
   for (int i = 0; i < 40; ++i) {
     const Maps& m = frames[i % frames.size()];
     total += l.run(m.out.data(), m.in.data(), 1920, 1440, boxes);
+    const int n = ls.run(m.out.data(), m.in.data(), 1920, 1440, boxes);
+    total_split += n;
+    const int n2 = ls.run(m.out.data(), m.in.data(), 1920, 1440, again);
+    same = same && n == n2;
+    for (int k = 0; same && k < n; ++k) {
+      same = boxes[k].x == again[k].x && boxes[k].y == again[k].y && boxes[k].w == again[k].w &&
+             boxes[k].h == again[k].h && boxes[k].score == again[k].score &&
+             boxes[k].source == again[k].source;
+    }
   }
   EXPECT_EQ(counter.allocations(), 0u);
-  EXPECT_GT(total, 40);  // every frame found boxes
+  EXPECT_GT(total, 40);           // every frame found boxes
+  EXPECT_GT(total_split, total);  // and the split found the pairs' halves
+  EXPECT_TRUE(same);              // same maps -> same boxes, bit for bit
 }
 
 // --- crops --------------------------------------------------------------------------------------

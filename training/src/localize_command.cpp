@@ -232,6 +232,10 @@ int localize_main(int argc, char** argv) {
        {0.0, 0.05, 0.1, 0.3, 0.5, 0.7, 1.0},
        [](LocalizeConfig& c, double v) { c.score_floor = float(v); }},
       {"use_mask_iou", {0, 1}, [](LocalizeConfig& c, double v) { c.use_mask_iou = v != 0; }},
+      {"split_depth",
+       {0, 2, 3, 4, 6, 8, 12},
+       [](LocalizeConfig& c, double v) { c.split_depth = int(v); }},
+      {"split_rise", {0, 1, 2, 4}, [](LocalizeConfig& c, double v) { c.split_rise = int(v); }},
   };
   for (int pass = 0; pass < passes; ++pass) {
     bool changed = false;

@@ -18,6 +18,8 @@
 //  5. Connected components (4- or 8-connected) of M_a and M_r with area >= min_area; labels are
 //     assigned in raster order of each component's first pixel; at most max_components per type
 //     are kept (later ones in raster order are dropped and counted in dropped_components()).
+// 5b. Optional (split_depth > 0): components with two or more distance-transform cores are
+//     split into the cores' geodesic Voronoi parts (see LocalizeConfig::split_depth).
 //  6. Component score = mean of the lower half of its score values (P_a * M_t for M_a, S_r for
 //     M_r): sort ascending, mean of the first ceil(n/2) values.
 //  7. Dedupe: greedy NMS over the union of both sets, by score descending (ties: mask-based
@@ -85,6 +87,16 @@ struct LocalizeConfig {
   float score_floor = 0.5f;           // score' = score * max(score_floor, best IoU); 1 disables
   bool use_mask_iou = false;          // best IoU from segmentations instead of boxes
   float min_score = 0.0f;             // drop boxes with score' below this
+  // Step 5b (ours, not in the paper): split a component at its necks. 0 = off. Otherwise the
+  // component's cores (pixels at chamfer distance >= split_depth map pixels from its outside) are
+  // labelled; with two or more cores every pixel goes to the geodesically nearest core and each
+  // part becomes a component of its own (parts under min_area are dropped). Touching objects
+  // whose union has a waist narrower than 2 * split_depth come apart; convex blobs stay whole.
+  int split_depth = 0;
+  // A core seeds a part only if its deepest pixel lies at least split_rise map pixels deeper
+  // than split_depth; shallower cores (e.g. the two ends of an object with a slight waist) join
+  // the parts around them.
+  int split_rise = 0;
   // Not a Localizer step: the MAE shift ensemble per axis that produces the maps (mae_shifts.hpp;
   // 1 = the plain MAE, k = k^2 copies shifted by patch / k). It belongs with the thresholds
   // because they are tuned on its maps. Callers that run the MAE (Pipeline, `anomnovic detect`,
@@ -144,6 +156,13 @@ class Localizer {
   };
   Localizer() = default;
   void components(int type, const std::uint8_t* mask, const float* score) noexcept;
+  // Step 5b on the component in queue_[0, area) (its pixels labelled kVisiting, bounding box
+  // [x0, x1] x [y0, y1] inclusive): returns the number of cores; when >= 2, part_[p] holds the
+  // core index of every pixel p of the component.
+  int split_cores(int area, int x0, int y0, int x1, int y1, const std::int32_t* labels) noexcept;
+  // A component (or part) of `area` pixels: dropped under min_area, else kept if there is room.
+  void emit(int type, const std::int32_t* pixels, int area, const float* score,
+            std::int32_t* labels) noexcept;
 
   LocalizeConfig cfg_;
   int size_ = 0;
@@ -151,9 +170,15 @@ class Localizer {
   std::vector<float> table_prob_, table_filt_, anom_prob_, recon_score_;
   std::vector<double> prefix_;  // (S + 1) per row, for the disc filter
   std::vector<std::uint8_t> table_mask_, anom_mask_, recon_mask_;
-  std::vector<std::int32_t> labels_[2];  // kept component index per pixel, or -1
-  std::vector<std::int32_t> queue_;      // BFS queue = the component's pixels
-  std::vector<float> values_;            // score values of one component
+  std::vector<std::int32_t> labels_[2];   // kept component index per pixel, or -1
+  std::vector<std::int32_t> queue_;       // BFS queue = the component's pixels
+  std::vector<float> values_;             // score values of one component
+  std::vector<std::int32_t> dist_;        // chamfer distance (3-4 units) inside a component (5b)
+  std::vector<std::int32_t> part_;        // core / part index per pixel of a component (5b)
+  std::vector<std::int32_t> queue2_;      // core BFS, then the pixels grouped by part (5b)
+  std::vector<std::int32_t> part_start_;  // per part: offset into queue2_ (5b)
+  std::vector<std::int32_t> part_fill_;   // per part: fill cursor while grouping (5b)
+  std::vector<std::int32_t> core_peak_;   // per core: deepest distance, then its part (5b)
   std::vector<Component> comps_[2];
   int n_comps_[2] = {0, 0};
   int dropped_ = 0;
