@@ -286,9 +286,9 @@ target_compile_definitions(test_workspace PRIVATE
 add_dependencies(test_workspace anomnovic-train)
 
 # The shipped workspace model end to end (issue 4): fresh test scenes -> detect -> eval.
-# Floors: models/workspace-mae-s/MODEL_CARD.md's measured AP50 0.549 / AP 0.290 on these 20 scenes
-# (0.374 / 0.194 on the 200 test scenes) minus a margin; the one-pass thresholds of before the MAE
-# window ensemble score 0.342 / 0.133 here, a broken or random model ~0.
+# Floors: models/workspace-mae-s/MODEL_CARD.md's measured AP50 0.582 / AP 0.288 on these 20 scenes
+# (0.427 / 0.220 on the 200 test scenes) minus a margin; session 4's one-pass thresholds score
+# 0.342 / 0.133 here, a broken or random model ~0.
 anomnovic_add_test(test_shipped_model model training/test_shipped_model.cpp)
 target_link_libraries(test_shipped_model PRIVATE nlohmann_json::nlohmann_json)
 target_compile_definitions(test_shipped_model PRIVATE
@@ -296,5 +296,5 @@ target_compile_definitions(test_shipped_model PRIVATE
   ANOMNOVIC_TRAIN_PATH="$<TARGET_FILE:anomnovic-train>"
   ANOMNOVIC_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/workspace-mae-s"
   ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
-  ANOMNOVIC_MIN_AP50=0.40 ANOMNOVIC_MIN_AP=0.20)
+  ANOMNOVIC_MIN_AP50=0.50 ANOMNOVIC_MIN_AP=0.22)
 add_dependencies(test_shipped_model anomnovic anomnovic-train)

@@ -7,11 +7,13 @@
 #   tools/train_workspace_model.sh [WORK_DIR]      (default build/workspace-mae-s-run)
 #
 # Needs tools/fetch_data.sh to have run and `cmake --build --preset release`. Takes a few hours
-# on 2 cores; EPOCHS, PRESET and VARIANT can be overridden from the environment.
+# on 2 cores; EPOCHS (first schedule, 40), EPOCHS2 (the continuation, 70), PRESET and VARIANT can
+# be overridden from the environment.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-build/workspace-mae-s-run}
 epochs=${EPOCHS:-40}
+epochs2=${EPOCHS2:-70}
 preset=${PRESET:-s}
 variant=${VARIANT:-plain}
 bin=build/release/bin
@@ -26,11 +28,21 @@ $bin/anomnovic-train workspace --split test --count 200 --seed 3 --variant "$var
   --out "$work/test" --threads 2
 
 echo "== train (libtorch; OpenBLAS settings as in docs/training.md)"
-resume=()
-[ -f "$work/mae/checkpoint/state.json" ] && resume=(--resume)
-env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=2 \
-  $bin/anomnovic-train mae --train "$work/train" --out "$work/mae" --preset "$preset" \
-  --epochs "$epochs" --warmup-epochs 3 --batch 32 --blr 4e-3 --seed 1 --threads 2 "${resume[@]}"
+# Two schedules, as the shipped model was trained (its MODEL_CARD.md): EPOCHS epochs, then a warm
+# restart of the cosine continued to EPOCHS2 epochs. A finished stage only re-exports the model.
+train() {
+  local resume=()
+  [ -f "$work/mae/checkpoint/state.json" ] && resume=(--resume)
+  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=2 \
+    $bin/anomnovic-train mae --train "$work/train" --out "$work/mae" --preset "$preset" \
+    --epochs "$1" --warmup-epochs 3 --batch 32 --blr 4e-3 --seed 1 --threads 2 "${resume[@]}"
+}
+done_epochs=0
+if [ -f "$work/mae/checkpoint/state.json" ]; then
+  done_epochs=$(sed -n 's/^ *"epochs_done": *\([0-9]*\).*/\1/p' "$work/mae/checkpoint/state.json")
+fi
+[ "$done_epochs" -lt "$epochs" ] && train "$epochs"
+[ "$epochs2" -gt "$epochs" ] && train "$epochs2"
 
 echo "== tune the localization thresholds on the validation set"
 # localize.json: the MAE window ensemble (2 x 2 sub-patch shifts on a 1.41x zoomed map, 16 MAE
