@@ -170,6 +170,7 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   if (cfg.split_depth < 0 || cfg.split_depth > 64) {
     return range_error("split_depth", cfg.split_depth, "[0, 64]");
   }
+  if (!in01(cfg.score_mix)) return range_error("score_mix", cfg.score_mix, "[0, 1]");
   if (cfg.split_rise < 0 || cfg.split_rise > 64) {
     return range_error("split_rise", cfg.split_rise, "[0, 64]");
   }
@@ -245,6 +246,13 @@ void Localizer::emit(int type, const std::int32_t* pixels, int area, const float
   c.x0 = x0, c.y0 = y0, c.x1 = x1 + 1, c.y1 = y1 + 1;
   c.area = area;
   c.score = localize_detail::lower_half_mean(values_.data(), area);
+  if (cfg_.score_mix > 0.0f) {
+    const float* cross = type == 0 ? recon_score_.data() : anom_prob_.data();
+    double sum = 0.0;
+    for (int i = 0; i < area; ++i) sum += cross[pixels[i]];
+    const float mean = static_cast<float>(sum / area);
+    c.score = (1.0f - cfg_.score_mix) * c.score + cfg_.score_mix * mean;
+  }
 }
 
 int Localizer::split_cores(int area, int x0, int y0, int x1, int y1,

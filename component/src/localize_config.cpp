@@ -103,6 +103,8 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
       c.use_mask_iou = v.get<bool>();
     } else if (k == "min_score") {
       if (!num(c.min_score)) return bad("a number");
+    } else if (k == "score_mix") {
+      if (!num(c.score_mix)) return bad("a number");
     } else if (k == "split_depth") {
       if (!integer(c.split_depth)) return bad("an integer");
     } else if (k == "split_rise") {
@@ -159,6 +161,7 @@ std::string localize_config_to_json(const LocalizeConfig& c) {
   j["score_floor"] = shortest(c.score_floor);
   j["use_mask_iou"] = c.use_mask_iou;
   j["min_score"] = shortest(c.min_score);
+  j["score_mix"] = shortest(c.score_mix);
   j["split_depth"] = c.split_depth;
   j["split_rise"] = c.split_rise;
   j["mae_shifts"] = c.mae_shifts;

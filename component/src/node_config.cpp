@@ -276,6 +276,7 @@ runtime::Expected<NodeConfig> parse_node_config(const std::string& yaml_text,
     r.get_float("score_floor", &l.score_floor);
     r.get("use_mask_iou", &l.use_mask_iou, "true or false");
     r.get_float("min_score", &l.min_score);
+    r.get_float("score_mix", &l.score_mix);
     r.get("split_depth", &l.split_depth, "an integer");
     r.get("split_rise", &l.split_rise, "an integer");
     r.get("mae_shifts", &l.mae_shifts, "an integer");

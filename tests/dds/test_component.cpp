@@ -541,7 +541,8 @@ model: {mae: models/m}
 pipeline: {max_detections: 5, threads: 2, cpus: [0, 1], placement: static,
            max_frame_width: 800, max_frame_height: 600}
 localize: {table_threshold: 0.4, connectivity: 4, recon_channel_weight: [0.2, 0.3, 0.4],
-           mae_shifts: 2, mae_zoom: 1.41, split_depth: 4, split_rise: 1}
+           mae_shifts: 2, mae_zoom: 1.41, split_depth: 4, split_rise: 1,
+           score_mix: 0.5}
 health: {stale_after_s: 3}
 )";
   auto c = component::parse_node_config(yaml, "/etc/anomnovic/node.yaml");
@@ -561,6 +562,7 @@ health: {stale_after_s: 3}
   EXPECT_FLOAT_EQ(c->pipeline.localize.mae_zoom, 1.41f);
   EXPECT_EQ(c->pipeline.localize.split_depth, 4);
   EXPECT_EQ(c->pipeline.localize.split_rise, 1);
+  EXPECT_FLOAT_EQ(c->pipeline.localize.score_mix, 0.5f);
   EXPECT_DOUBLE_EQ(c->stale_after_s, 3.0);
 }
 

@@ -522,6 +522,28 @@ TEST(LocalizeSplit, ReconComponentsSplitAndMerge) {
   EXPECT_EQ(boxes[1].source, BoxSource::kMerged);
 }
 
+// score_mix blends the other map's mean into a component's score: a mask blob with
+// reconstruction error under half of it gets (1 - m) * P_a + m * mean(S_r).
+TEST(Localize, ScoreMixBlendsTheOtherMapsMean) {
+  Maps m(32);
+  m.anomaly(4, 4, 12, 12);      // 64 px of P_a = sigmoid(10)
+  m.recon(4, 4, 12, 8, 10.0f);  // S_r = 1 on the top half (32 px), 0 below
+  LocalizeConfig cfg = small_config();
+  cfg.recon_threshold = 0.99f;  // keep the recon component out of the way: S_r = 1 > 0.99 ...
+  cfg.min_area = 40;            // ... but 32 px < min_area
+  cfg.score_floor = 1.0f;       // no cross-type adjustment
+  Box boxes[16];
+  Localizer plain = make(cfg, 32);
+  ASSERT_EQ(plain.run(m.out.data(), m.in.data(), 32, 32, boxes), 1);
+  EXPECT_FLOAT_EQ(boxes[0].score, kSig10);
+  cfg.score_mix = 0.25f;
+  Localizer mixed = make(cfg, 32);
+  ASSERT_EQ(mixed.run(m.out.data(), m.in.data(), 32, 32, boxes), 1);
+  EXPECT_FLOAT_EQ(boxes[0].score, 0.75f * kSig10 + 0.25f * 0.5f);
+  cfg.score_mix = 1.5f;
+  EXPECT_FALSE(Localizer::configure(cfg, 32, 16));
+}
+
 TEST(Localize, ConfigErrorsNameTheField) {
   LocalizeConfig cfg;
   cfg.connectivity = 6;

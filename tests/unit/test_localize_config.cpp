@@ -28,6 +28,7 @@ TEST(LocalizeConfigJson, RoundTripKeepsEveryField) {
   c.score_floor = 0.1f;
   c.use_mask_iou = true;
   c.min_score = 0.05f;
+  c.score_mix = 0.25f;
   c.split_depth = 5;
   c.split_rise = 2;
   c.mae_shifts = 4;
@@ -40,6 +41,7 @@ TEST(LocalizeConfigJson, RoundTripKeepsEveryField) {
   EXPECT_EQ(back->table_filter_border, FilterBorder::kZero);
   EXPECT_TRUE(back->use_mask_iou);
   EXPECT_FLOAT_EQ(back->recon_channel_weight[1], 0.224f);
+  EXPECT_FLOAT_EQ(back->score_mix, 0.25f);
   EXPECT_EQ(back->split_depth, 5);
   EXPECT_EQ(back->split_rise, 2);
   EXPECT_EQ(back->mae_shifts, 4);
@@ -73,6 +75,7 @@ TEST(LocalizeConfigJson, ErrorsNameFileKeyAndValue) {
   expect_error(R"({"use_mask_iou": 1})", "true or false");
   expect_error(R"({"connectivity": 6})", "connectivity");  // the Localizer's range check
   expect_error(R"({"anomaly_threshold": 1.5})", "anomaly_threshold");
+  expect_error(R"({"score_mix": 1.5})", "score_mix: expected a value in [0, 1], got 1.5");
   expect_error(R"({"split_depth": 1.5})", "\"split_depth\": expected an integer, got 1.5");
   expect_error(R"({"split_depth": 65})", "split_depth: expected a value in [0, 64], got 65");
   expect_error(R"({"split_rise": -1})", "split_rise: expected a value in [0, 64], got -1");

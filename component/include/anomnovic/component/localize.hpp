@@ -22,6 +22,7 @@
 //     split into the cores' geodesic Voronoi parts (see LocalizeConfig::split_depth).
 //  6. Component score = mean of the lower half of its score values (P_a * M_t for M_a, S_r for
 //     M_r): sort ascending, mean of the first ceil(n/2) values.
+//     With score_mix m > 0: (1 - m) * that + m * the mean of the other map over its pixels.
 //  7. Dedupe: greedy NMS over the union of both sets, by score descending (ties: mask-based
 //     first, then raster order): a box is dropped if its box IoU with an already kept box is >
 //     merge_iou. A kept box that suppressed a box of the other type gets source kMerged.
@@ -87,6 +88,10 @@ struct LocalizeConfig {
   float score_floor = 0.5f;           // score' = score * max(score_floor, best IoU); 1 disables
   bool use_mask_iou = false;          // best IoU from segmentations instead of boxes
   float min_score = 0.0f;             // drop boxes with score' below this
+  // Step 6 (ours): score = (1 - score_mix) * lower-half mean of the component's own map +
+  // score_mix * mean of the other map (S_r for a mask component, P_a * M_t for a recon one) over
+  // the component's pixels, so that a box both maps agree on ranks higher. 0 = the paper's score.
+  float score_mix = 0.0f;
   // Step 5b (ours, not in the paper): split a component at its necks. 0 = off. Otherwise the
   // component's cores (pixels at chamfer distance >= split_depth map pixels from its outside) are
   // labelled; with two or more cores every pixel goes to the geodesically nearest core and each
@@ -112,7 +117,7 @@ struct LocalizeConfig {
 struct Component {
   int x0 = 0, y0 = 0, x1 = 0, y1 = 0;
   int area = 0;
-  float score = 0.0f;  // lower-half mean (step 6), before adjustment
+  float score = 0.0f;  // step 6 score (lower-half mean, score_mix), before adjustment
 };
 
 class Localizer {
