@@ -286,8 +286,8 @@ target_compile_definitions(test_workspace PRIVATE
 add_dependencies(test_workspace anomnovic-train)
 
 # The shipped workspace model end to end (issue 4): fresh test scenes -> detect -> eval.
-# Floors: models/workspace-mae-s/MODEL_CARD.md's measured AP50 0.582 / AP 0.288 on these 20 scenes
-# (0.427 / 0.220 on the 200 test scenes) minus a margin; session 4's one-pass thresholds score
+# Floors: models/workspace-mae-s/MODEL_CARD.md's measured AP50 0.596 / AP 0.295 on these 20 scenes
+# (0.443 / 0.229 on the 200 test scenes) minus a margin; session 4's one-pass thresholds score
 # 0.342 / 0.133 here, a broken or random model ~0.
 anomnovic_add_test(test_shipped_model model training/test_shipped_model.cpp)
 target_link_libraries(test_shipped_model PRIVATE nlohmann_json::nlohmann_json)
