@@ -207,7 +207,6 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
     l.part_.assign(n, -1);
     l.queue2_.assign(n, 0);
     l.part_start_.assign(mc + 1, 0);
-    l.part_fill_.assign(mc, 0);
     l.core_peak_.assign(n, 0);
   }
   if (cfg.use_mask_iou) l.inter_.assign(mc * mc, 0);
@@ -378,17 +377,16 @@ void Localizer::components(int type, const std::uint8_t* mask, const float* scor
       continue;
     }
     // Group the pixels by part (counting sort, stable in BFS order), then emit part by part.
+    // start[k] is part k's fill cursor; after the fill it is where part k ends.
     std::int32_t* start = part_start_.data();
     std::fill_n(start, cores + 1, 0);
     const std::int32_t* part = part_.data();
     for (int i = 0; i < area; ++i) ++start[part[queue[i]] + 1];
     for (int k = 0; k < cores; ++k) start[k + 1] += start[k];
     std::int32_t* grouped = queue2_.data();
-    std::int32_t* fill = part_fill_.data();
-    std::copy_n(start, cores, fill);
-    for (int i = 0; i < area; ++i) grouped[fill[part[queue[i]]]++] = queue[i];
-    for (int k = 0; k < cores; ++k) {
-      emit(type, grouped + start[k], start[k + 1] - start[k], score, labels);
+    for (int i = 0; i < area; ++i) grouped[start[part[queue[i]]]++] = queue[i];
+    for (int k = 0, begin = 0; k < cores; begin = start[k++]) {
+      emit(type, grouped + begin, start[k] - begin, score, labels);
     }
   }
 }

@@ -415,13 +415,28 @@ TEST(Localize, ComponentCapIsCounted) {
 
 // --- step 5b: splitting components at their necks ---------------------------------------------
 
-// Two discs of radius 10 joined by a 3-px bridge: one component until split_depth cuts the
-// bridge; then each disc comes back as its own box, the bridge shared at its midpoint.
-TEST(LocalizeSplit, TouchingDiscsComeApartAtTheNeck) {
+// Two discs of radius 10 (centres 28 px apart) joined by a 3-px bridge, on a 64 x 64 map.
+Maps two_discs() {
   Maps m(64);
   m.disc(16, 32, 10);
   m.disc(44, 32, 10);
   m.anomaly(24, 31, 37, 34);
+  return m;
+}
+
+// A disc of radius 12 and one of radius 5 joined by a 3-px bridge, on a 64 x 64 map.
+Maps big_and_small_disc() {
+  Maps m(64);
+  m.disc(18, 32, 12);
+  m.disc(46, 32, 5);
+  m.anomaly(28, 31, 43, 34);
+  return m;
+}
+
+// Two discs of radius 10 joined by a 3-px bridge: one component until split_depth cuts the
+// bridge; then each disc comes back as its own box, the bridge shared at its midpoint.
+TEST(LocalizeSplit, TouchingDiscsComeApartAtTheNeck) {
+  Maps m = two_discs();
   LocalizeConfig cfg = small_config();
   Box boxes[16];
   Localizer whole = make(cfg, 64);
@@ -468,10 +483,7 @@ TEST(LocalizeSplit, ConvexBlobStaysWhole) {
 // at split_depth 4 both have cores; split_rise 2 (cut + 2 px = 18 units) leaves the small one
 // without a seed, so nothing is split; split_rise 1 (15 units) keeps both.
 TEST(LocalizeSplit, RiseIgnoresShallowCores) {
-  Maps m(64);
-  m.disc(18, 32, 12);
-  m.disc(46, 32, 5);
-  m.anomaly(28, 31, 43, 34);
+  Maps m = big_and_small_disc();
   LocalizeConfig cfg = small_config();
   cfg.split_depth = 4;
   Box boxes[16];
@@ -485,10 +497,7 @@ TEST(LocalizeSplit, RiseIgnoresShallowCores) {
 // Parts are components of their own: under min_area they are dropped like any other, and the
 // kept part's box no longer reaches over the dropped one.
 TEST(LocalizeSplit, PartsUnderMinAreaAreDropped) {
-  Maps m(64);
-  m.disc(18, 32, 12);
-  m.disc(46, 32, 5);
-  m.anomaly(28, 31, 43, 34);
+  Maps m = big_and_small_disc();
   LocalizeConfig cfg = small_config();
   cfg.min_area = 200;  // the big disc has 441 px, the small part about 100
   Box boxes[16];
@@ -505,10 +514,7 @@ TEST(LocalizeSplit, PartsUnderMinAreaAreDropped) {
 // Splitting the reconstruction mask works the same way, and the split parts take part in the
 // cross-type dedupe like unsplit components (here each recon part merges with its mask box).
 TEST(LocalizeSplit, ReconComponentsSplitAndMerge) {
-  Maps m(64);
-  m.disc(16, 32, 10);
-  m.disc(44, 32, 10);
-  m.anomaly(24, 31, 37, 34);
+  Maps m = two_discs();
   for (int y = 0; y < 64; ++y)
     for (int x = 0; x < 64; ++x)
       if (m.at(4, x, y) > 0) m.at(0, x, y) = 2.0f;  // the same shape as reconstruction error

@@ -182,7 +182,6 @@ class Localizer {
   std::vector<std::int32_t> part_;        // core / part index per pixel of a component (5b)
   std::vector<std::int32_t> queue2_;      // core BFS, then the pixels grouped by part (5b)
   std::vector<std::int32_t> part_start_;  // per part: offset into queue2_ (5b)
-  std::vector<std::int32_t> part_fill_;   // per part: fill cursor while grouping (5b)
   std::vector<std::int32_t> core_peak_;   // per core: deepest distance, then its part (5b)
   std::vector<Component> comps_[2];
   int n_comps_[2] = {0, 0};
