@@ -277,6 +277,10 @@ if(ANOMNOVIC_WITH_TORCH)
   add_dependencies(test_shipped_classifier anomnovic)
 endif()
 
+# The localizer's learned score: its logistic fit (anomnovic-train localize, step 11).
+anomnovic_add_test(test_logistic_fit unit unit/test_logistic_fit.cpp)
+target_link_libraries(test_logistic_fit PRIVATE anomnovic_workspace)
+
 # Synthetic workspace renderer (issue 4): camera model, table mask, GT boxes, the CLI.
 anomnovic_add_test(test_workspace unit unit/test_workspace.cpp)
 target_link_libraries(test_workspace PRIVATE anomnovic_workspace opencv_calib3d

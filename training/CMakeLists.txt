@@ -4,12 +4,14 @@
 find_package(OpenCV REQUIRED COMPONENTS core imgproc imgcodecs)
 find_package(Eigen3 3.3 REQUIRED NO_MODULE)
 
-# OpenCV + Eigen only: object pool, renderer, pasting augmentation.
+# OpenCV + Eigen only: object pool, renderer, pasting augmentation, the localizer score's
+# logistic fit.
 add_library(anomnovic_workspace STATIC
   src/object_pool.cpp
   src/augment.cpp
   src/camera.cpp
   src/workspace.cpp
+  src/logistic_fit.cpp
 )
 target_include_directories(anomnovic_workspace PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
 target_include_directories(anomnovic_workspace SYSTEM PUBLIC ${OpenCV_INCLUDE_DIRS})

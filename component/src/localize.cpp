@@ -8,6 +8,10 @@ namespace anomnovic::component {
 
 using runtime::Status;
 
+const char* const kRescoreFeatureNames[kRescoreFeatures] = {
+    "score", "score_sq", "log_area", "log_area_sq", "log_aspect", "abs_log_aspect", "rank",
+    "count", "max_iou",  "contains", "contained",   "center_y",   "center_x"};
+
 namespace localize_detail {
 
 namespace {
@@ -75,6 +79,48 @@ float lower_half_mean(float* values, int n) noexcept {
   double sum = 0.0;
   for (int i = 0; i < k; ++i) sum += values[i];
   return static_cast<float>(sum / k);
+}
+
+void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame_h,
+                      float* f) noexcept {
+  const Box& b = boxes[i];
+  const double area = static_cast<double>(b.w) * b.h;
+  const double la = std::log(area / (static_cast<double>(frame_w) * frame_h) + 1e-6);
+  const double lr = std::log(std::max(b.w, 1.0f) / static_cast<double>(std::max(b.h, 1.0f)));
+  double max_iou = 0.0;
+  int contains = 0, contained = 0;
+  for (int j = 0; j < n; ++j) {
+    if (j == i) continue;
+    const Box& c = boxes[j];
+    const double iw = std::max(0.0, std::min<double>(b.x + b.w, c.x + c.w) - std::max(b.x, c.x));
+    const double ih = std::max(0.0, std::min<double>(b.y + b.h, c.y + c.h) - std::max(b.y, c.y));
+    const double inter = iw * ih;
+    const double carea = static_cast<double>(c.w) * c.h;
+    const double uni = area + carea - inter;
+    if (uni > 0.0) max_iou = std::max(max_iou, inter / uni);
+    if (inter > 0.7 * carea) ++contains;
+    if (inter > 0.7 * area) ++contained;
+  }
+  const double s = b.score;
+  f[0] = static_cast<float>(s);
+  f[1] = static_cast<float>(s * s);
+  f[2] = static_cast<float>(la);
+  f[3] = static_cast<float>(la * la);
+  f[4] = static_cast<float>(lr);
+  f[5] = static_cast<float>(std::abs(lr));
+  f[6] = static_cast<float>(i / 10.0);
+  f[7] = static_cast<float>(n / 10.0);
+  f[8] = static_cast<float>(max_iou);
+  f[9] = static_cast<float>(contains);
+  f[10] = static_cast<float>(contained);
+  f[11] = static_cast<float>((b.y + 0.5 * b.h) / frame_h);
+  f[12] = static_cast<float>((b.x + 0.5 * b.w) / frame_w);
+}
+
+float rescore_score(const float* weight, float bias, const float* f) noexcept {
+  double z = bias;
+  for (int k = 0; k < kRescoreFeatures; ++k) z += static_cast<double>(weight[k]) * f[k];
+  return static_cast<float>(1.0 / (1.0 + std::exp(-z)));
 }
 
 namespace {
@@ -180,6 +226,14 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   if (!(std::isfinite(cfg.mae_zoom) && cfg.mae_zoom >= 1.0f && cfg.mae_zoom <= 4.0f)) {
     return range_error("mae_zoom", cfg.mae_zoom, "[1, 4]");
   }
+  if (!std::isfinite(cfg.rescore_bias))
+    return range_error("rescore_bias", cfg.rescore_bias, "finite");
+  for (int k = 0; k < kRescoreFeatures; ++k) {
+    if (!std::isfinite(cfg.rescore_weight[k])) {
+      const std::string name = std::string("rescore_weight.") + kRescoreFeatureNames[k];
+      return range_error(name.c_str(), cfg.rescore_weight[k], "finite");
+    }
+  }
 
   Localizer l;
   l.cfg_ = cfg;
@@ -212,6 +266,8 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   if (cfg.use_mask_iou) l.inter_.assign(mc * mc, 0);
   l.cands_.assign(2 * mc, Cand{});
   l.drop_.assign(2 * mc, 0);
+  l.boxes_.assign(2 * mc, Box{});
+  if (cfg.rescore) l.features_.assign(kRescoreFeatures, 0.0f);
   return l;
 }
 
@@ -515,8 +571,8 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
   const float sx = static_cast<float>(frame_w) / static_cast<float>(s);
   const float sy = static_cast<float>(frame_h) / static_cast<float>(s);
   const float fw = static_cast<float>(frame_w), fh = static_cast<float>(frame_h);
-  int count = 0;
-  for (int i = 0; i < nc && count < max_det_; ++i) {
+  int nb = 0;
+  for (int i = 0; i < nc; ++i) {
     const Cand& c = cands_[i];
     if (!c.alive) continue;
     const Component& k = comp(c);
@@ -524,11 +580,32 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
     const float bx1 = std::clamp(static_cast<float>(k.x1) * sx, 0.0f, fw);
     const float by0 = std::clamp(static_cast<float>(k.y0) * sy, 0.0f, fh);
     const float by1 = std::clamp(static_cast<float>(k.y1) * sy, 0.0f, fh);
-    Box& b = out[count++];
+    Box& b = boxes_[nb++];
     b.x = bx0, b.y = by0, b.w = bx1 - bx0, b.h = by1 - by0;
     b.score = c.score;
     b.source = c.merged ? BoxSource::kMerged : (c.type == 0 ? BoxSource::kMask : BoxSource::kRecon);
   }
+
+  // 11: learned score over the features of all survivors, then a stable re-sort (insertion
+  // sort: n is small, and std::stable_sort may allocate).
+  if (cfg_.rescore) {
+    float* f = features_.data();
+    // The features read the step-9 scores of the other boxes, so the new scores go to the
+    // candidates' slots first (cands_ is no longer needed) and are copied back after.
+    for (int i = 0; i < nb; ++i) {
+      localize_detail::rescore_features(boxes_.data(), nb, i, fw, fh, f);
+      cands_[i].score = localize_detail::rescore_score(cfg_.rescore_weight, cfg_.rescore_bias, f);
+    }
+    for (int i = 0; i < nb; ++i) boxes_[i].score = cands_[i].score;
+    for (int i = 1; i < nb; ++i) {
+      const Box b = boxes_[i];
+      int j = i;
+      for (; j > 0 && boxes_[j - 1].score < b.score; --j) boxes_[j] = boxes_[j - 1];
+      boxes_[j] = b;
+    }
+  }
+  const int count = std::min(nb, max_det_);
+  std::copy_n(boxes_.data(), count, out);
   return count;
 }
 

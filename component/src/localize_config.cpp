@@ -1,9 +1,11 @@
 // localize_config.cpp: see localize_config.hpp.
 #include "anomnovic/component/localize_config.hpp"
 
+#include <algorithm>
 #include <charconv>
 #include <cstdlib>
 #include <fstream>
+#include <iterator>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
@@ -113,6 +115,47 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
       if (!integer(c.mae_shifts)) return bad("an integer");
     } else if (k == "mae_zoom") {
       if (!num(c.mae_zoom)) return bad("a number");
+    } else if (k == "rescore") {
+      // false / null: off; else {"bias": b, "weights": {"<feature>": w, ...}} (absent: 0).
+      if (v.is_null() || v == false) {
+        c.rescore = false;
+        continue;
+      }
+      const std::string shape = "false or {\"bias\": number, \"weights\": {feature: number}}";
+      if (!v.is_object()) return bad(shape);
+      c.rescore = true;
+      c.rescore_bias = 0.0f;
+      std::fill(std::begin(c.rescore_weight), std::end(c.rescore_weight), 0.0f);
+      for (auto r = v.begin(); r != v.end(); ++r) {
+        if (r.key() == "bias") {
+          if (!r.value().is_number()) return bad(shape + " (\"bias\" is not a number)");
+          c.rescore_bias = r.value().get<float>();
+        } else if (r.key() == "weights") {
+          if (!r.value().is_object()) return bad(shape + " (\"weights\" is not an object)");
+          for (auto w = r.value().begin(); w != r.value().end(); ++w) {
+            const auto* name =
+                std::find_if(std::begin(kRescoreFeatureNames), std::end(kRescoreFeatureNames),
+                             [&](const char* n) { return w.key() == n; });
+            if (name == std::end(kRescoreFeatureNames)) {
+              std::string known;
+              for (const char* n : kRescoreFeatureNames)
+                known += std::string(known.empty() ? "" : ", ") + n;
+              return make_error(Status::kInvalidArgument,
+                                source + ": \"rescore\": unknown feature \"" + w.key() +
+                                    "\" (expected one of " + known + ")");
+            }
+            if (!w.value().is_number()) {
+              return make_error(Status::kInvalidArgument,
+                                source + ": \"rescore\": weight \"" + w.key() +
+                                    "\": expected a number, got " + w.value().dump());
+            }
+            c.rescore_weight[name - std::begin(kRescoreFeatureNames)] = w.value().get<float>();
+          }
+        } else {
+          return make_error(Status::kInvalidArgument, source + ": \"rescore\": unknown key \"" +
+                                                          r.key() + "\" (expected bias, weights)");
+        }
+      }
     } else {
       return make_error(Status::kUnexpected,
                         source + ": unknown key \"" + k + "\" (see docs/localization.md)");
@@ -166,6 +209,15 @@ std::string localize_config_to_json(const LocalizeConfig& c) {
   j["split_rise"] = c.split_rise;
   j["mae_shifts"] = c.mae_shifts;
   j["mae_zoom"] = shortest(c.mae_zoom);
+  if (c.rescore) {
+    Json w = Json::object();
+    for (int k = 0; k < kRescoreFeatures; ++k) {
+      w[kRescoreFeatureNames[k]] = shortest(c.rescore_weight[k]);
+    }
+    j["rescore"] = {{"bias", shortest(c.rescore_bias)}, {"weights", w}};
+  } else {
+    j["rescore"] = false;
+  }
   return j.dump(2) + "\n";
 }
 

@@ -281,6 +281,13 @@ runtime::Expected<NodeConfig> parse_node_config(const std::string& yaml_text,
     r.get("split_rise", &l.split_rise, "an integer");
     r.get("mae_shifts", &l.mae_shifts, "an integer");
     r.get_float("mae_zoom", &l.mae_zoom);
+    // Only on / off here: the weights come from the model's localize.json (a true without them
+    // would give every box the score 0.5).
+    const bool had_rescore = l.rescore;
+    r.get("rescore", &l.rescore, "true or false");
+    if (l.rescore && !had_rescore) {
+      r.fail("rescore", "true needs the weights of a tuned localize.json (it has none)");
+    }
     r.finish();
     if (err.empty()) {
       // The localizer's own range checks (it names the field); any map size will do.

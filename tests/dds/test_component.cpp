@@ -566,6 +566,29 @@ health: {stale_after_s: 3}
   EXPECT_DOUBLE_EQ(c->stale_after_s, 3.0);
 }
 
+// The model's localize.json is the base: its learned score (rescore) is kept unless the YAML
+// turns it off.
+TEST(NodeConfigYaml, ModelRescoreCanBeTurnedOff) {
+  const fs::path dir =
+      fs::temp_directory_path() / ("anomnovic_rescore_" + std::to_string(getpid()));
+  fs::create_directories(dir / "m");
+  std::ofstream(dir / "m" / "localize.json")
+      << R"({"min_area": 9, "rescore": {"bias": -1, "weights": {"score": 3}}})";
+  const std::string origin = (dir / "node.yaml").string();
+  auto on = component::parse_node_config("model: {mae: m}\n", origin);
+  ASSERT_TRUE(on) << on.error().message;
+  EXPECT_TRUE(on->pipeline.localize.rescore);
+  EXPECT_FLOAT_EQ(on->pipeline.localize.rescore_weight[0], 3.0f);
+  EXPECT_EQ(on->pipeline.localize.min_area, 9);
+  auto off = component::parse_node_config("model: {mae: m}\nlocalize: {rescore: false}\n", origin);
+  ASSERT_TRUE(off) << off.error().message;
+  EXPECT_FALSE(off->pipeline.localize.rescore);
+  auto kept = component::parse_node_config("model: {mae: m}\nlocalize: {rescore: true}\n", origin);
+  ASSERT_TRUE(kept) << kept.error().message;
+  EXPECT_TRUE(kept->pipeline.localize.rescore);
+  fs::remove_all(dir);
+}
+
 TEST(NodeConfigYaml, EveryBadFieldIsNamed) {
   struct Case {
     const char* yaml;
@@ -586,6 +609,9 @@ TEST(NodeConfigYaml, EveryBadFieldIsNamed) {
       {"model: {mae: m}\nlocalize: {mae_shifts: 0}\n", "mae_shifts"},
       {"model: {mae: m}\nlocalize: {mae_zoom: 9}\n", "mae_zoom"},
       {"model: {mae: m}\nlocalize: {split_depth: -2}\n", "split_depth"},
+      {"model: {mae: m}\nlocalize: {rescore: true}\n",
+       "localize.rescore: true needs the weights of a tuned localize.json"},
+      {"model: {mae: m}\nlocalize: {rescore: 1.5}\n", "localize.rescore"},
       {"model: {mae: m}\nlocalize: {recon_channel_weight: [1, 2]}\n",
        "localize.recon_channel_weight"},
       {"model: {mae: m}\nhealth: {stale_after_s: 0}\n", "health.stale_after_s"},

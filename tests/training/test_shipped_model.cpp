@@ -63,6 +63,33 @@ TEST(ShippedModel, DetectAndEvalOnFreshTestScenes) {
               ap50, kMinAp, kMinAp50);
   EXPECT_GE(ap50, kMinAp50);
   EXPECT_GE(ap, kMinAp);
+
+  // The tuner's step 3 alone (--init the shipped thresholds, --passes 0): it refits the learned
+  // score on these scenes, and the AP it reports for the config it writes is what detect + eval
+  // measure with that file (the tuner's box features and the Localizer's are the same).
+  const std::string tuned = (tmp / "tuned.json").string();
+  r = run_command(std::string(ANOMNOVIC_TRAIN_PATH) + " localize --mae " + model + " --set " + set +
+                  " --init " + model + "/localize.json --passes 0 --out " + tuned + " --threads 2");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  nlohmann::json t;
+  std::ifstream(tuned) >> t;
+  ASSERT_TRUE(t["_tuned_on"]["rescore"].is_object()) << t.dump();
+  EXPECT_GT(t["_tuned_on"]["rescore"]["boxes"].get<int>(), 20);
+  EXPECT_EQ(t["_tuned_on"]["images"].get<int>(), 20);
+  const std::string dets2 = (tmp / "dets2.json").string(), eval2 = (tmp / "eval2.json").string();
+  r = run_command(std::string(ANOMNOVIC_CLI_PATH) + " detect --mae " + model + " --localize " +
+                  tuned + " --images " + set + "/images --out " + dets2 + " --threads 2");
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  r = run_command(std::string(ANOMNOVIC_CLI_PATH) + " eval --gt " + set + "/gt.json --dets " +
+                  dets2 + " --class-agnostic --json " + eval2);
+  ASSERT_EQ(r.exit_code, 0) << r.output;
+  nlohmann::json e2;
+  std::ifstream(eval2) >> e2;
+  std::printf("refitted score on the same scenes (in-sample): AP %.4f AP50 %.4f, rescore %s\n",
+              e2["stats"]["AP"].get<double>(), e2["stats"]["AP50"].get<double>(),
+              t["_tuned_on"]["rescore"].dump().c_str());
+  EXPECT_NEAR(e2["stats"]["AP"].get<double>(), t["_tuned_on"]["AP"].get<double>(), 1e-6);
+  EXPECT_NEAR(e2["stats"]["AP50"].get<double>(), t["_tuned_on"]["AP50"].get<double>(), 1e-6);
   fs::remove_all(tmp);
 }
 

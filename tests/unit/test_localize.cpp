@@ -157,6 +157,45 @@ TEST(LocalizeScore, BoxIouAndIntersectOverMin) {
   EXPECT_EQ(ld::box_iou(a, c), 0.0f);
 }
 
+TEST(LocalizeScore, RescoreFeaturesOfKnownBoxes) {
+  // A 200 x 100 frame, boxes sorted by score: a (rank 0), b inside a, c apart.
+  const Box boxes[3] = {{10, 10, 80, 40, 0.8f, BoxSource::kMask},
+                        {20, 20, 20, 10, 0.5f, BoxSource::kRecon},
+                        {150, 50, 10, 40, 0.25f, BoxSource::kMerged}};
+  float f[kRescoreFeatures];
+  ld::rescore_features(boxes, 3, 0, 200.0f, 100.0f, f);
+  EXPECT_FLOAT_EQ(f[0], 0.8f);
+  EXPECT_FLOAT_EQ(f[1], 0.8f * 0.8f);
+  const double la = std::log(3200.0 / 20000.0 + 1e-6);
+  EXPECT_FLOAT_EQ(f[2], static_cast<float>(la));
+  EXPECT_FLOAT_EQ(f[3], static_cast<float>(la * la));
+  EXPECT_FLOAT_EQ(f[4], static_cast<float>(std::log(2.0)));
+  EXPECT_FLOAT_EQ(f[5], static_cast<float>(std::log(2.0)));
+  EXPECT_FLOAT_EQ(f[6], 0.0f);
+  EXPECT_FLOAT_EQ(f[7], 0.3f);
+  EXPECT_FLOAT_EQ(f[8], 200.0f / 3200.0f);  // b lies inside a: IoU = 200 / 3200
+  EXPECT_FLOAT_EQ(f[9], 1.0f);              // a contains b
+  EXPECT_FLOAT_EQ(f[10], 0.0f);
+  EXPECT_FLOAT_EQ(f[11], 0.3f);   // centre y 30 / 100
+  EXPECT_FLOAT_EQ(f[12], 0.25f);  // centre x 50 / 200
+  ld::rescore_features(boxes, 3, 1, 200.0f, 100.0f, f);
+  EXPECT_FLOAT_EQ(f[6], 0.1f);
+  EXPECT_FLOAT_EQ(f[9], 0.0f);
+  EXPECT_FLOAT_EQ(f[10], 1.0f);  // b is held by a
+  ld::rescore_features(boxes, 3, 2, 200.0f, 100.0f, f);
+  EXPECT_FLOAT_EQ(f[4], static_cast<float>(std::log(0.25)));
+  EXPECT_FLOAT_EQ(f[5], static_cast<float>(std::log(4.0)));
+  EXPECT_FLOAT_EQ(f[8], 0.0f);
+  // A box of zero width: the aspect uses max(w, 1), the area the 1e-6 guard.
+  const Box thin[1] = {{5, 5, 0, 4, 0.1f, BoxSource::kMask}};
+  ld::rescore_features(thin, 1, 0, 200.0f, 100.0f, f);
+  EXPECT_FLOAT_EQ(f[2], static_cast<float>(std::log(1e-6)));
+  EXPECT_FLOAT_EQ(f[4], static_cast<float>(std::log(0.25)));
+  float w[kRescoreFeatures] = {};
+  w[0] = 2.0f;
+  EXPECT_FLOAT_EQ(ld::rescore_score(w, -0.2f, f), static_cast<float>(1.0 / (1.0 + std::exp(0.0))));
+}
+
 // --- whole pipeline on hand-made maps ----------------------------------------------------------
 
 TEST(Localize, ComponentsFilteredByArea) {
@@ -550,6 +589,38 @@ TEST(Localize, ScoreMixBlendsTheOtherMapsMean) {
   EXPECT_FALSE(Localizer::configure(cfg, 32, 16));
 }
 
+TEST(Localize, RescoreReordersBeforeTheCap) {
+  Maps m(64);
+  m.anomaly(2, 2, 6, 6, 3.0f);     // small, most confident
+  m.anomaly(20, 2, 36, 18, 1.0f);  // large, least confident
+  m.anomaly(40, 40, 48, 48, 2.0f);
+  LocalizeConfig cfg = small_config();
+  cfg.anomaly_threshold = 0.6f;
+  Box all[16];
+  Localizer plain = make(cfg, 64);
+  const int n = plain.run(m.out.data(), m.in.data(), 64, 64, all);
+  ASSERT_EQ(n, 3);
+  EXPECT_FLOAT_EQ(all[0].x, 2.0f);  // by the step-9 score: small, then (40, 40), then large
+  EXPECT_FLOAT_EQ(all[2].x, 20.0f);
+  // A learned score that prefers large boxes: the order flips, and the cap of 2 keeps the two
+  // largest (the cut comes after the rescore).
+  cfg.rescore = true;
+  cfg.rescore_weight[2] = 1.0f;  // log_area
+  cfg.rescore_bias = 0.5f;
+  Localizer rescored = make(cfg, 64, 2);
+  Box top[2];
+  ASSERT_EQ(rescored.run(m.out.data(), m.in.data(), 64, 64, top), 2);
+  EXPECT_FLOAT_EQ(top[0].x, 20.0f);
+  EXPECT_FLOAT_EQ(top[1].x, 40.0f);
+  // Each score is the model's sigmoid over the features of the un-rescored list.
+  float f[kRescoreFeatures];
+  ld::rescore_features(all, n, 2, 64.0f, 64.0f, f);
+  EXPECT_FLOAT_EQ(top[0].score, ld::rescore_score(cfg.rescore_weight, 0.5f, f));
+  const double z = 0.5 + std::log(256.0 / 4096.0 + 1e-6);  // 16 x 16 of a 64 x 64 frame
+  EXPECT_FLOAT_EQ(top[0].score, static_cast<float>(1.0 / (1.0 + std::exp(-z))));
+  EXPECT_EQ(top[0].source, all[2].source);
+}
+
 TEST(Localize, ConfigErrorsNameTheField) {
   LocalizeConfig cfg;
   cfg.connectivity = 6;
@@ -591,6 +662,9 @@ TEST(Localize, NoHeapAllocationPerFrame) {
   LocalizeConfig split = cfg;
   split.split_depth = 3;
   split.split_rise = 1;
+  split.rescore = true;  // step 11 too: features, scores and the insertion sort
+  split.rescore_bias = -1.0f;
+  for (int k = 0; k < kRescoreFeatures; ++k) split.rescore_weight[k] = 0.1f * (k % 3) - 0.1f;
   Localizer l = make(cfg, s, 32);
   Localizer ls = make(split, s, 32);
   Box boxes[32], again[32];

@@ -2,6 +2,7 @@
 #include <gtest/gtest.h>
 #include <unistd.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 
@@ -46,6 +47,35 @@ TEST(LocalizeConfigJson, RoundTripKeepsEveryField) {
   EXPECT_EQ(back->split_rise, 2);
   EXPECT_EQ(back->mae_shifts, 4);
   EXPECT_FLOAT_EQ(back->mae_zoom, 1.41f);
+  EXPECT_FALSE(back->rescore);
+  EXPECT_NE(text.find("\"rescore\": false"), std::string::npos) << text;
+}
+
+TEST(LocalizeConfigJson, RescoreWeightsByFeatureName) {
+  LocalizeConfig c;
+  c.rescore = true;
+  c.rescore_bias = -2.5f;
+  for (int k = 0; k < kRescoreFeatures; ++k) c.rescore_weight[k] = 0.125f * (k + 1);
+  const std::string text = localize_config_to_json(c);
+  EXPECT_NE(text.find("\"bias\": -2.5"), std::string::npos) << text;
+  EXPECT_NE(text.find("\"center_x\": 1.625"), std::string::npos) << text;  // 13 * 0.125
+  auto back = parse_localize_config(text, "r.json");
+  ASSERT_TRUE(back) << back.error().message;
+  EXPECT_TRUE(back->rescore);
+  EXPECT_FLOAT_EQ(back->rescore_bias, -2.5f);
+  for (int k = 0; k < kRescoreFeatures; ++k)
+    EXPECT_FLOAT_EQ(back->rescore_weight[k], 0.125f * (k + 1));
+  EXPECT_EQ(localize_config_to_json(*back), text);
+  // Absent features weigh 0; false turns a base's rescore off.
+  auto some =
+      parse_localize_config(R"({"rescore": {"bias": 1, "weights": {"log_area": 2}}})", "s.json", c);
+  ASSERT_TRUE(some) << some.error().message;
+  EXPECT_FLOAT_EQ(some->rescore_weight[2], 2.0f);
+  EXPECT_FLOAT_EQ(some->rescore_weight[0], 0.0f);
+  EXPECT_FLOAT_EQ(some->rescore_bias, 1.0f);
+  auto off = parse_localize_config(R"({"rescore": false})", "o.json", c);
+  ASSERT_TRUE(off) << off.error().message;
+  EXPECT_FALSE(off->rescore);
 }
 
 TEST(LocalizeConfigJson, PartialFileOverridesOnlyItsKeys) {
@@ -83,6 +113,21 @@ TEST(LocalizeConfigJson, ErrorsNameFileKeyAndValue) {
   expect_error(R"({"mae_shifts": 0})", "mae_shifts: expected a value in [1, 16], got 0");
   expect_error(R"({"mae_zoom": "big"})", "\"mae_zoom\": expected a number, got \"big\"");
   expect_error(R"({"mae_zoom": 0.5})", "mae_zoom: expected a value in [1, 4]");
+  expect_error(R"({"rescore": 1})", "\"rescore\": expected false or {");
+  expect_error(R"({"rescore": {"bias": "x"}})", "\"bias\" is not a number");
+  expect_error(R"({"rescore": {"weights": [1]}})", "\"weights\" is not an object");
+  expect_error(R"({"rescore": {"weights": {"area": 1}}})",
+               "\"rescore\": unknown feature \"area\" (expected one of score, score_sq");
+  expect_error(R"({"rescore": {"weights": {"rank": "high"}}})",
+               "\"rescore\": weight \"rank\": expected a number, got \"high\"");
+  expect_error(R"({"rescore": {"scale": 1}})", "unknown key \"scale\" (expected bias, weights)");
+  // Non-finite weights cannot come from JSON; the Localizer's check names them for C++ callers.
+  LocalizeConfig inf;
+  inf.rescore = true;
+  inf.rescore_weight[6] = INFINITY;
+  auto l = Localizer::configure(inf, 16, 1);
+  ASSERT_FALSE(l);
+  EXPECT_NE(l.error().message.find("rescore_weight.rank"), std::string::npos) << l.error().message;
 }
 
 TEST(LocalizeConfigJson, ModelDirectoryFileIsOptionalButChecked) {

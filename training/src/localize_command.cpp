@@ -33,6 +33,7 @@
 #include "anomnovic/component/mae_shifts.hpp"
 #include "anomnovic/runtime/mae.hpp"
 #include "anomnovic/training/commands.hpp"
+#include "anomnovic/training/logistic_fit.hpp"
 
 namespace anomnovic::training {
 
@@ -82,14 +83,123 @@ Score evaluate(const LocalizeConfig& lc, int size, const std::vector<Cached>& ca
   return s;
 }
 
+// Step 11's training data: every box of `lc` (its rescore off) on every image, with its features
+// and a soft label, the fraction of the COCO IoU thresholds 0.50, 0.55, ..., 0.95 that its best
+// IoU with a GT box of its image meets (AP averages over the same ten).
+struct RescoreData {
+  std::vector<CocoDetection> dets;
+  std::vector<std::size_t> image;  // index into the cache
+  std::vector<float> features;     // kRescoreFeatures per box
+  std::vector<double> label;
+};
+
+RescoreData collect_rescore_data(LocalizeConfig lc, int size, const std::vector<Cached>& cache,
+                                 const component::CocoGroundTruth& gt) {
+  RescoreData d;
+  lc.rescore = false;
+  const int cap = 2 * lc.max_components;  // every survivor: the features see the whole frame
+  auto loc = component::Localizer::configure(lc, size, cap);
+  if (!loc) return d;
+  std::vector<component::Box> boxes(static_cast<std::size_t>(cap));
+  float f[component::kRescoreFeatures];
+  for (std::size_t k = 0; k < cache.size(); ++k) {
+    const Cached& c = cache[k];
+    const int n = loc->run(c.out.data(), c.in.data(), c.width, c.height, boxes.data());
+    for (int i = 0; i < n; ++i) {
+      const auto& b = boxes[static_cast<std::size_t>(i)];
+      component::localize_detail::rescore_features(boxes.data(), n, i, static_cast<float>(c.width),
+                                                   static_cast<float>(c.height), f);
+      double best = 0.0;
+      for (const auto& a : gt.annotations) {
+        if (a.image_id != c.id) continue;
+        const double iw = std::max(0.0, std::min<double>(b.x + b.w, a.bbox[0] + a.bbox[2]) -
+                                            std::max<double>(b.x, a.bbox[0]));
+        const double ih = std::max(0.0, std::min<double>(b.y + b.h, a.bbox[1] + a.bbox[3]) -
+                                            std::max<double>(b.y, a.bbox[1]));
+        const double inter = iw * ih;
+        const double uni = double(b.w) * b.h + a.bbox[2] * a.bbox[3] - inter;
+        if (uni > 0) best = std::max(best, inter / uni);
+      }
+      int met = 0;
+      for (int t = 0; t < 10; ++t) met += best >= 0.5 + 0.05 * t - 1e-12;
+      CocoDetection det;
+      det.image_id = c.id;
+      det.category_id = 1;
+      det.bbox = {b.x, b.y, b.w, b.h};
+      det.score = b.score;
+      d.dets.push_back(det);
+      d.image.push_back(k);
+      d.features.insert(d.features.end(), f, f + component::kRescoreFeatures);
+      d.label.push_back(met / 10.0);
+    }
+  }
+  return d;
+}
+
+// AP + AP50 of the boxes of the images with in_subset[image], scored by `fit` (or by their own
+// step-9 scores when fit is null), against the same images' GT.
+Score subset_score(const RescoreData& d, const std::vector<char>& in_subset,
+                   const std::vector<Cached>& cache, const component::CocoGroundTruth& gt,
+                   const LogisticFit* fit) {
+  component::CocoGroundTruth sub;
+  sub.categories = gt.categories;
+  std::vector<std::int64_t> ids;
+  for (std::size_t k = 0; k < cache.size(); ++k)
+    if (in_subset[k]) ids.push_back(cache[k].id);
+  for (const auto& im : gt.images)
+    if (std::find(ids.begin(), ids.end(), im.id) != ids.end()) sub.images.push_back(im);
+  for (const auto& a : gt.annotations)
+    if (std::find(ids.begin(), ids.end(), a.image_id) != ids.end()) sub.annotations.push_back(a);
+  std::vector<CocoDetection> dets;
+  float w[component::kRescoreFeatures] = {};
+  if (fit) {
+    for (int j = 0; j < component::kRescoreFeatures; ++j) w[j] = static_cast<float>(fit->weight[j]);
+  }
+  for (std::size_t i = 0; i < d.dets.size(); ++i) {
+    if (!in_subset[d.image[i]]) continue;
+    CocoDetection det = d.dets[i];
+    if (fit) {
+      det.score = component::localize_detail::rescore_score(
+          w, static_cast<float>(fit->bias), d.features.data() + i * component::kRescoreFeatures);
+    }
+    dets.push_back(det);
+  }
+  component::CocoEvalParams p;
+  p.use_cats = false;
+  const auto r = component::evaluate_coco(sub, dets, p);
+  Score s;
+  s.ap = std::max(0.0, r.stats[0]);
+  s.ap50 = std::max(0.0, r.stats[1]);
+  s.objective = s.ap + s.ap50;
+  s.dets = dets.size();
+  return s;
+}
+
+// Fits the logistic model on the boxes of the images with in_subset[image].
+LogisticFit fit_subset(const RescoreData& d, const std::vector<char>& in_subset, double l2) {
+  std::vector<float> x;
+  std::vector<double> y;
+  for (std::size_t i = 0; i < d.label.size(); ++i) {
+    if (!in_subset[d.image[i]]) continue;
+    x.insert(
+        x.end(), d.features.begin() + static_cast<std::ptrdiff_t>(i * component::kRescoreFeatures),
+        d.features.begin() + static_cast<std::ptrdiff_t>((i + 1) * component::kRescoreFeatures));
+    y.push_back(d.label[i]);
+  }
+  return fit_logistic(x, component::kRescoreFeatures, y, l2);
+}
+
 }  // namespace
 
 int localize_main(int argc, char** argv) {
   CLI::App app{"Tune the localization thresholds of a trained MAE on a validation set", "localize"};
-  std::string mae_dir, set_dir, out, report;
+  std::string mae_dir, set_dir, out, report, init;
   int passes = 2;
   int shifts = 1;
   double zoom = 1.0;
+  bool rescore = true;
+  double rescore_l2 = 1.0;
+  int rescore_passes = 0;
   component::RuntimeOptions rt_opts;
   app.add_option("--mae", mae_dir, "MAE model directory")->required();
   app.add_option("--set", set_dir,
@@ -105,6 +215,20 @@ int localize_main(int argc, char** argv) {
   app.add_option("--zoom", zoom,
                  "MAE map zoom: the frame at round(S * zoom)^2, covered by overlapping windows")
       ->capture_default_str();
+  app.add_option("--init", init,
+                 "start from this LocalizeConfig JSON (its rescore is refitted; its mae_shifts / "
+                 "mae_zoom are the defaults of --shifts / --zoom); with --passes 0 only the "
+                 "learned score is fitted");
+  app.add_flag("--rescore,!--no-rescore", rescore,
+               "fit the learned box score (LocalizeConfig::rescore) after the thresholds; kept "
+               "only if it raises AP + AP50 in 2-fold cross-validation over the images")
+      ->capture_default_str();
+  app.add_option("--rescore-l2", rescore_l2, "L2 penalty of the score's logistic fit")
+      ->capture_default_str();
+  app.add_option("--rescore-passes", rescore_passes,
+                 "further coordinate-descent passes that score each trial with the learned score "
+                 "(its 2-fold cross-validated AP + AP50)")
+      ->capture_default_str();
   component::add_runtime_options(&app, &rt_opts);
   try {
     app.parse(argc, argv);
@@ -112,6 +236,18 @@ int localize_main(int argc, char** argv) {
     return app.exit(e) == 0 ? 0 : 2;
   }
   const char* tag = "anomnovic-train localize";
+  LocalizeConfig start;
+  if (!init.empty()) {
+    auto lc = component::load_localize_config(init);
+    if (!lc) {
+      std::fprintf(stderr, "%s: --init: %s\n", tag, lc.error().message.c_str());
+      return 2;
+    }
+    start = *lc;
+    start.rescore = false;
+    if (app.count("--shifts") == 0) shifts = start.mae_shifts;
+    if (app.count("--zoom") == 0) zoom = start.mae_zoom;
+  }
   auto rt = component::resolve_runtime(rt_opts);
   if (!rt) {
     std::fprintf(stderr, "%s: %s\n", tag, rt.error().message.c_str());
@@ -191,8 +327,8 @@ int localize_main(int argc, char** argv) {
                scales[0], scales[1], scales[2]);
 
   // 2. Coordinate descent.
-  LocalizeConfig best;
-  best.recon_scale = static_cast<float>(scales[1]);
+  LocalizeConfig best = start;
+  if (init.empty()) best.recon_scale = static_cast<float>(scales[1]);
   best.mae_shifts = shifts;
   best.mae_zoom = static_cast<float>(zoom);
   nlohmann::json evals = nlohmann::json::array();
@@ -258,6 +394,78 @@ int localize_main(int argc, char** argv) {
     if (!changed) break;
   }
 
+  // 3. The learned score (step 11): a logistic model of each box's quality from its features,
+  // fitted on the boxes of the tuned configuration. Kept only if, fitted on one half of the
+  // images (even / odd index) and scored on the other, it beats the step-9 scores on both
+  // halves' AP + AP50 summed; then refitted on all images. With --rescore-passes, coordinate
+  // descent goes on first with that cross-validated objective (the thresholds that are best
+  // for the step-9 score need not be best once the learned score ranks the boxes).
+  nlohmann::ordered_json rescore_info = nullptr;
+  if (rescore) {
+    std::vector<char> fold[2];
+    for (int h = 0; h < 2; ++h) {
+      fold[h].resize(cache.size());
+      for (std::size_t k = 0; k < cache.size(); ++k)
+        fold[h][k] = (k % 2) == static_cast<std::size_t>(h);
+    }
+    // Mean over the two halves of AP + AP50: step-9 scores (before) and learned (after).
+    auto cross_validate = [&](const RescoreData& d, double* before, double* after) {
+      *before = *after = 0.0;
+      for (int h = 0; h < 2; ++h) {
+        const LogisticFit f = fit_subset(d, fold[1 - h], rescore_l2);
+        *before += subset_score(d, fold[h], cache, *gt, nullptr).objective / 2;
+        *after += subset_score(d, fold[h], cache, *gt, &f).objective / 2;
+      }
+    };
+    if (rescore_passes > 0) {
+      double unused, cv_best;
+      cross_validate(collect_rescore_data(best, s, cache, *gt), &unused, &cv_best);
+      std::fprintf(stderr, "%s: rescored passes start: 2-fold AP + AP50 %.4f\n", tag, cv_best);
+      for (int pass = 0; pass < rescore_passes; ++pass) {
+        bool changed = false;
+        for (const Axis& ax : axes) {
+          for (double v : ax.values) {
+            LocalizeConfig trial = best;
+            ax.set(trial, v);
+            if (!component::Localizer::configure(trial, s, 1)) continue;
+            double cv;
+            cross_validate(collect_rescore_data(trial, s, cache, *gt), &unused, &cv);
+            if (cv > cv_best + 1e-9) best = trial, cv_best = cv, changed = true;
+          }
+          std::fprintf(stderr, "%s: rescored pass %d %-22s -> 2-fold AP + AP50 %.4f\n", tag,
+                       pass + 1, ax.name, cv_best);
+        }
+        if (!changed) break;
+      }
+      best_score = evaluate(best, s, cache, *gt);
+      record(best, best_score);
+    }
+    const RescoreData d = collect_rescore_data(best, s, cache, *gt);
+    double before = 0.0, after = 0.0;
+    cross_validate(d, &before, &after);
+    const std::vector<char> all(cache.size(), 1);
+    const LogisticFit f = fit_subset(d, all, rescore_l2);
+    const bool keep = after > before + 1e-9 && f.converged;
+    std::fprintf(stderr,
+                 "%s: rescore: %zu boxes, 2-fold AP + AP50 %.4f -> %.4f, fit %s in %d steps: %s\n",
+                 tag, d.label.size(), before, after, f.converged ? "converged" : "NOT converged",
+                 f.iterations, keep ? "kept" : "not kept");
+    if (keep) {
+      best.rescore = true;
+      best.rescore_bias = static_cast<float>(f.bias);
+      for (int j = 0; j < component::kRescoreFeatures; ++j)
+        best.rescore_weight[j] = static_cast<float>(f.weight[j]);
+      const Score sc = evaluate(best, s, cache, *gt);
+      record(best, sc);
+      std::fprintf(stderr, "%s: rescore on the whole set (fitted on it)  -> AP %.4f AP50 %.4f\n",
+                   tag, sc.ap, sc.ap50);
+      best_score = sc;
+    }
+    rescore_info = {{"boxes", d.label.size()},           {"l2", rescore_l2},
+                    {"cv_objective_before", before},     {"cv_objective_after", after},
+                    {"rescored_passes", rescore_passes}, {"kept", keep}};
+  }
+
   nlohmann::ordered_json j =
       nlohmann::ordered_json::parse(component::localize_config_to_json(best));
   j["_tuned_on"] = {{"set", fs::path(set_dir).filename().string()},
@@ -265,6 +473,7 @@ int localize_main(int argc, char** argv) {
                     {"annotations", gt->annotations.size()},
                     {"AP", best_score.ap},
                     {"AP50", best_score.ap50},
+                    {"rescore", rescore_info},
                     {"tool", "anomnovic-train localize"}};
   {
     std::ofstream f(out);

@@ -35,7 +35,12 @@
 //     (before steps 7 and 8). Boxes with score' < min_score are dropped.
 // 10. Box [x0, x1) x [y0, y1) in map pixels -> frame pixels by x * W/S, y * H/S (the frame was
 //     squash-resized to S x S), clipped to the frame; sorted by score descending (stable), at most
-//     max_detections.
+//     max_detections (cut after step 11).
+// 11. Optional (rescore): every box surviving 9 gets score'' = sigmoid(rescore_bias + sum_k
+//     rescore_weight[k] * f_k) over the box features of rescore_features() (its step-9 score,
+//     size, shape, rank and overlaps with the other boxes of the frame), a logistic model that
+//     `anomnovic-train localize` fits on a validation set; boxes are re-sorted by score''
+//     (stable) before the max_detections cut. min_score applies to the step-9 score.
 #pragma once
 
 #include <cstdint>
@@ -66,6 +71,10 @@ enum class FilterBorder : std::uint8_t {
   kValidMean = 0,  // mean over the disc taps that lie inside the map (no border bias)
   kZero = 1,       // taps outside the map count as 0 (sum / full tap count; erodes at borders)
 };
+
+// Step 11's box features, in this order (rescore_features() computes them; the JSON names them).
+inline constexpr int kRescoreFeatures = 13;
+extern const char* const kRescoreFeatureNames[kRescoreFeatures];
 
 // Every value is unknown upstream ([?] in models.md §3.4); the defaults are starting points to be
 // tuned on a trained model (docs/localization.md).
@@ -111,6 +120,10 @@ struct LocalizeConfig {
   // to an R x R map, R = round(S * mae_zoom), covered by overlapping MAE windows; the Localizer
   // then runs on R x R maps (min_area is in map pixels). 1 = the MAE's own size.
   float mae_zoom = 1.0f;
+  // Step 11 (ours, not in the paper): a learned score. false = scores as in steps 6-9.
+  bool rescore = false;
+  float rescore_bias = 0.0f;
+  float rescore_weight[kRescoreFeatures] = {};  // per feature, kRescoreFeatureNames order
 };
 
 // A connected component in map pixels (debug / tests): box [x0, x1) x [y0, y1).
@@ -190,6 +203,8 @@ class Localizer {
   std::vector<float> best_iou_[2];
   std::vector<Cand> cands_;
   std::vector<std::uint8_t> drop_;
+  std::vector<Box> boxes_;       // step 10: every surviving box in frame pixels
+  std::vector<float> features_;  // step 11: kRescoreFeatures per box
 };
 
 // Building blocks (exposed for tests; all no-alloc, buffers supplied by the caller).
@@ -206,6 +221,15 @@ float lower_half_mean(float* values, int n) noexcept;
 float box_iou(const Component& a, const Component& b) noexcept;
 // Intersection area / min(area a, area b) of the boxes; 0 if either is empty.
 float box_intersect_over_min(const Component& a, const Component& b) noexcept;
+// Step 11's features of boxes[i] among boxes[0, n) (one frame, sorted by score descending, so
+// that i is the rank), written to f[kRescoreFeatures]: score s, s^2, ln(a) and ln(a)^2 with a =
+// box area / frame area + 1e-6, ln(w / max(h, 1)), its absolute value, rank / 10, n / 10, the
+// highest box IoU with another box, the number of other boxes with > 70 % of their area inside
+// this one, the number that hold > 70 % of this one, centre y / frame_h, centre x / frame_w.
+void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame_h,
+                      float* f) noexcept;
+// sigmoid(bias + w . f) in double, as float.
+float rescore_score(const float* weight, float bias, const float* f) noexcept;
 
 }  // namespace localize_detail
 
