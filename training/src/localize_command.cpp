@@ -199,7 +199,6 @@ int localize_main(int argc, char** argv) {
   double zoom = 1.0;
   bool rescore = true;
   double rescore_l2 = 1.0;
-  int rescore_passes = 0;
   component::RuntimeOptions rt_opts;
   app.add_option("--mae", mae_dir, "MAE model directory")->required();
   app.add_option("--set", set_dir,
@@ -224,10 +223,6 @@ int localize_main(int argc, char** argv) {
                "only if it raises AP + AP50 in 2-fold cross-validation over the images")
       ->capture_default_str();
   app.add_option("--rescore-l2", rescore_l2, "L2 penalty of the score's logistic fit")
-      ->capture_default_str();
-  app.add_option("--rescore-passes", rescore_passes,
-                 "further coordinate-descent passes that score each trial with the learned score "
-                 "(its 2-fold cross-validated AP + AP50)")
       ->capture_default_str();
   component::add_runtime_options(&app, &rt_opts);
   try {
@@ -396,10 +391,8 @@ int localize_main(int argc, char** argv) {
 
   // 3. The learned score (step 11): a logistic model of each box's quality from its features,
   // fitted on the boxes of the tuned configuration. Kept only if, fitted on one half of the
-  // images (even / odd index) and scored on the other, it beats the step-9 scores on both
-  // halves' AP + AP50 summed; then refitted on all images. With --rescore-passes, coordinate
-  // descent goes on first with that cross-validated objective (the thresholds that are best
-  // for the step-9 score need not be best once the learned score ranks the boxes).
+  // images (even / odd index) and scored on the other, it beats the step-9 scores in AP + AP50
+  // averaged over the two halves; then refitted on all images.
   nlohmann::ordered_json rescore_info = nullptr;
   if (rescore) {
     std::vector<char> fold[2];
@@ -417,29 +410,6 @@ int localize_main(int argc, char** argv) {
         *after += subset_score(d, fold[h], cache, *gt, &f).objective / 2;
       }
     };
-    if (rescore_passes > 0) {
-      double unused, cv_best;
-      cross_validate(collect_rescore_data(best, s, cache, *gt), &unused, &cv_best);
-      std::fprintf(stderr, "%s: rescored passes start: 2-fold AP + AP50 %.4f\n", tag, cv_best);
-      for (int pass = 0; pass < rescore_passes; ++pass) {
-        bool changed = false;
-        for (const Axis& ax : axes) {
-          for (double v : ax.values) {
-            LocalizeConfig trial = best;
-            ax.set(trial, v);
-            if (!component::Localizer::configure(trial, s, 1)) continue;
-            double cv;
-            cross_validate(collect_rescore_data(trial, s, cache, *gt), &unused, &cv);
-            if (cv > cv_best + 1e-9) best = trial, cv_best = cv, changed = true;
-          }
-          std::fprintf(stderr, "%s: rescored pass %d %-22s -> 2-fold AP + AP50 %.4f\n", tag,
-                       pass + 1, ax.name, cv_best);
-        }
-        if (!changed) break;
-      }
-      best_score = evaluate(best, s, cache, *gt);
-      record(best, best_score);
-    }
     const RescoreData d = collect_rescore_data(best, s, cache, *gt);
     double before = 0.0, after = 0.0;
     cross_validate(d, &before, &after);
@@ -461,9 +431,11 @@ int localize_main(int argc, char** argv) {
                    tag, sc.ap, sc.ap50);
       best_score = sc;
     }
-    rescore_info = {{"boxes", d.label.size()},           {"l2", rescore_l2},
-                    {"cv_objective_before", before},     {"cv_objective_after", after},
-                    {"rescored_passes", rescore_passes}, {"kept", keep}};
+    rescore_info = {{"boxes", d.label.size()},
+                    {"l2", rescore_l2},
+                    {"cv_objective_before", before},
+                    {"cv_objective_after", after},
+                    {"kept", keep}};
   }
 
   nlohmann::ordered_json j =
