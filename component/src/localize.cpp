@@ -8,10 +8,6 @@ namespace anomnovic::component {
 
 using runtime::Status;
 
-const char* const kRescoreFeatureNames[kRescoreFeatures] = {
-    "score", "score_sq", "log_area", "log_area_sq", "log_aspect", "abs_log_aspect", "rank",
-    "count", "max_iou",  "contains", "contained",   "center_y",   "center_x"};
-
 namespace localize_detail {
 
 namespace {
@@ -115,6 +111,9 @@ void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame
   f[10] = static_cast<float>(contained);
   f[11] = static_cast<float>((b.y + 0.5 * b.h) / frame_h);
   f[12] = static_cast<float>((b.x + 0.5 * b.w) / frame_w);
+  f[13] = b.source == BoxSource::kRecon ? 1.0f : 0.0f;
+  f[14] = b.source == BoxSource::kMerged ? 1.0f : 0.0f;
+  f[15] = b.fill;
 }
 
 float rescore_score(const float* weight, float bias, const float* f) noexcept {
@@ -584,6 +583,8 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
     b.x = bx0, b.y = by0, b.w = bx1 - bx0, b.h = by1 - by0;
     b.score = c.score;
     b.source = c.merged ? BoxSource::kMerged : (c.type == 0 ? BoxSource::kMask : BoxSource::kRecon);
+    b.fill =
+        static_cast<float>(k.area) / static_cast<float>(std::max(1, (k.x1 - k.x0) * (k.y1 - k.y0)));
   }
 
   // 11: learned score over the features of all survivors, then a stable re-sort (insertion

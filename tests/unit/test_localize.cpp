@@ -159,9 +159,9 @@ TEST(LocalizeScore, BoxIouAndIntersectOverMin) {
 
 TEST(LocalizeScore, RescoreFeaturesOfKnownBoxes) {
   // A 200 x 100 frame, boxes sorted by score: a (rank 0), b inside a, c apart.
-  const Box boxes[3] = {{10, 10, 80, 40, 0.8f, BoxSource::kMask},
-                        {20, 20, 20, 10, 0.5f, BoxSource::kRecon},
-                        {150, 50, 10, 40, 0.25f, BoxSource::kMerged}};
+  const Box boxes[3] = {{10, 10, 80, 40, 0.8f, BoxSource::kMask, 0.75f},
+                        {20, 20, 20, 10, 0.5f, BoxSource::kRecon, 1.0f},
+                        {150, 50, 10, 40, 0.25f, BoxSource::kMerged, 0.5f}};
   float f[kRescoreFeatures];
   ld::rescore_features(boxes, 3, 0, 200.0f, 100.0f, f);
   EXPECT_FLOAT_EQ(f[0], 0.8f);
@@ -178,14 +178,22 @@ TEST(LocalizeScore, RescoreFeaturesOfKnownBoxes) {
   EXPECT_FLOAT_EQ(f[10], 0.0f);
   EXPECT_FLOAT_EQ(f[11], 0.3f);   // centre y 30 / 100
   EXPECT_FLOAT_EQ(f[12], 0.25f);  // centre x 50 / 200
+  EXPECT_FLOAT_EQ(f[13], 0.0f);   // kMask
+  EXPECT_FLOAT_EQ(f[14], 0.0f);
+  EXPECT_FLOAT_EQ(f[15], 0.75f);  // fill
   ld::rescore_features(boxes, 3, 1, 200.0f, 100.0f, f);
   EXPECT_FLOAT_EQ(f[6], 0.1f);
   EXPECT_FLOAT_EQ(f[9], 0.0f);
   EXPECT_FLOAT_EQ(f[10], 1.0f);  // b is held by a
+  EXPECT_FLOAT_EQ(f[13], 1.0f);  // kRecon
+  EXPECT_FLOAT_EQ(f[14], 0.0f);
   ld::rescore_features(boxes, 3, 2, 200.0f, 100.0f, f);
   EXPECT_FLOAT_EQ(f[4], static_cast<float>(std::log(0.25)));
   EXPECT_FLOAT_EQ(f[5], static_cast<float>(std::log(4.0)));
   EXPECT_FLOAT_EQ(f[8], 0.0f);
+  EXPECT_FLOAT_EQ(f[13], 0.0f);
+  EXPECT_FLOAT_EQ(f[14], 1.0f);  // kMerged
+  EXPECT_FLOAT_EQ(f[15], 0.5f);
   // A box of zero width: the aspect uses max(w, 1), the area the 1e-6 guard.
   const Box thin[1] = {{5, 5, 0, 4, 0.1f, BoxSource::kMask}};
   ld::rescore_features(thin, 1, 0, 200.0f, 100.0f, f);
@@ -619,6 +627,24 @@ TEST(Localize, RescoreReordersBeforeTheCap) {
   const double z = 0.5 + std::log(256.0 / 4096.0 + 1e-6);  // 16 x 16 of a 64 x 64 frame
   EXPECT_FLOAT_EQ(top[0].score, static_cast<float>(1.0 / (1.0 + std::exp(-z))));
   EXPECT_EQ(top[0].source, all[2].source);
+}
+
+TEST(Localize, BoxFillIsComponentOverBoxPixels) {
+  Maps m(64);
+  m.disc(20, 20, 6);          // 113 pixels in a 13 x 13 box
+  m.anomaly(40, 40, 50, 44);  // a full 10 x 4 rectangle
+  Box boxes[16];
+  Localizer l = make(small_config(), 64);
+  ASSERT_EQ(l.run(m.out.data(), m.in.data(), 640, 640, boxes), 2);
+  int disc = 0;
+  for (int dy = -6; dy <= 6; ++dy)
+    for (int dx = -6; dx <= 6; ++dx) disc += dx * dx + dy * dy <= 36;
+  ASSERT_EQ(disc, 113);
+  const Box& d = boxes[0].x == 140.0f ? boxes[0] : boxes[1];
+  const Box& r = boxes[0].x == 140.0f ? boxes[1] : boxes[0];
+  EXPECT_FLOAT_EQ(d.x, 140.0f);
+  EXPECT_FLOAT_EQ(d.fill, 113.0f / 169.0f);
+  EXPECT_FLOAT_EQ(r.fill, 1.0f);
 }
 
 TEST(Localize, ConfigErrorsNameTheField) {

@@ -59,6 +59,7 @@ TEST(LocalizeConfigJson, RescoreWeightsByFeatureName) {
   const std::string text = localize_config_to_json(c);
   EXPECT_NE(text.find("\"bias\": -2.5"), std::string::npos) << text;
   EXPECT_NE(text.find("\"center_x\": 1.625"), std::string::npos) << text;  // 13 * 0.125
+  EXPECT_NE(text.find("\"fill\": 2"), std::string::npos) << text;          // 16 * 0.125
   auto back = parse_localize_config(text, "r.json");
   ASSERT_TRUE(back) << back.error().message;
   EXPECT_TRUE(back->rescore);

@@ -38,9 +38,9 @@
 //     max_detections (cut after step 11).
 // 11. Optional (rescore): every box surviving 9 gets score'' = sigmoid(rescore_bias + sum_k
 //     rescore_weight[k] * f_k) over the box features of rescore_features() (its step-9 score,
-//     size, shape, rank and overlaps with the other boxes of the frame), a logistic model that
-//     `anomnovic-train localize` fits on a validation set; boxes are re-sorted by score''
-//     (stable) before the max_detections cut. min_score applies to the step-9 score.
+//     size, shape, rank, source, fill and overlaps with the other boxes of the frame), a logistic
+//     model that `anomnovic-train localize` fits on a validation set; boxes are re-sorted by
+//     score'' (stable) before the max_detections cut. min_score applies to the step-9 score.
 #pragma once
 
 #include <cstdint>
@@ -65,6 +65,7 @@ struct Box {
   float h = 0.0f;
   float score = 0.0f;
   BoxSource source = BoxSource::kMask;
+  float fill = 0.0f;  // the component's pixels / its box's pixels (map pixels), in (0, 1]
 };
 
 enum class FilterBorder : std::uint8_t {
@@ -73,8 +74,12 @@ enum class FilterBorder : std::uint8_t {
 };
 
 // Step 11's box features, in this order (rescore_features() computes them; the JSON names them).
-inline constexpr int kRescoreFeatures = 13;
-extern const char* const kRescoreFeatureNames[kRescoreFeatures];
+inline constexpr const char* kRescoreFeatureNames[] = {
+    "score",    "score_sq", "log_area",  "log_area_sq", "log_aspect", "abs_log_aspect",
+    "rank",     "count",    "max_iou",   "contains",    "contained",  "center_y",
+    "center_x", "is_recon", "is_merged", "fill"};
+inline constexpr int kRescoreFeatures =
+    static_cast<int>(sizeof(kRescoreFeatureNames) / sizeof(kRescoreFeatureNames[0]));
 
 // Every value is unknown upstream ([?] in models.md §3.4); the defaults are starting points to be
 // tuned on a trained model (docs/localization.md).
@@ -225,7 +230,8 @@ float box_intersect_over_min(const Component& a, const Component& b) noexcept;
 // that i is the rank), written to f[kRescoreFeatures]: score s, s^2, ln(a) and ln(a)^2 with a =
 // box area / frame area + 1e-6, ln(w / max(h, 1)), its absolute value, rank / 10, n / 10, the
 // highest box IoU with another box, the number of other boxes with > 70 % of their area inside
-// this one, the number that hold > 70 % of this one, centre y / frame_h, centre x / frame_w.
+// this one, the number that hold > 70 % of this one, centre y / frame_h, centre x / frame_w,
+// 1 if its source is kRecon, 1 if kMerged, and its fill.
 void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame_h,
                       float* f) noexcept;
 // sigmoid(bias + w . f) in double, as float.
