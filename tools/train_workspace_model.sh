@@ -7,29 +7,31 @@
 #   tools/train_workspace_model.sh [WORK_DIR]      (default build/workspace-mae-s-run)
 #
 # Needs tools/fetch_data.sh to have run and `cmake --build --preset release`. Takes a few hours
-# on 2 cores; EPOCHS (first schedule, 40), EPOCHS2 (the continuation, 70), PRESET and VARIANT can
-# be overridden from the environment.
+# on 2 cores; EPOCHS (first schedule, 40), EPOCHS2 and EPOCHS3 (the continuations, 70 and 100),
+# PRESET and VARIANT can be overridden from the environment.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-build/workspace-mae-s-run}
 epochs=${EPOCHS:-40}
 epochs2=${EPOCHS2:-70}
+epochs3=${EPOCHS3:-100}
 preset=${PRESET:-s}
 variant=${VARIANT:-plain}
 bin=build/release/bin
 mkdir -p "$work"
 
-echo "== render: train (1536 clean frames at 640x480), val (100 scenes), test (200 scenes)"
+echo "== render: train (1536 clean frames at 640x480), val (300 scenes), test (200 scenes)"
 $bin/anomnovic-train workspace --split train --count 1536 --seed 1 --resolution 640x480 \
   --variant "$variant" --out "$work/train" --threads 2
-$bin/anomnovic-train workspace --split test --count 100 --seed 2 --variant "$variant" \
+$bin/anomnovic-train workspace --split test --count 300 --seed 11 --variant "$variant" \
   --out "$work/val" --threads 2
 $bin/anomnovic-train workspace --split test --count 200 --seed 3 --variant "$variant" \
   --out "$work/test" --threads 2
 
 echo "== train (libtorch; OpenBLAS settings as in docs/training.md)"
-# Two schedules, as the shipped model was trained (its MODEL_CARD.md): EPOCHS epochs, then a warm
-# restart of the cosine continued to EPOCHS2 epochs. A finished stage only re-exports the model.
+# Three schedules, as the shipped model was trained (its MODEL_CARD.md): EPOCHS epochs, then a
+# warm restart of the cosine continued to EPOCHS2 epochs, then resumed on an EPOCHS3-epoch
+# schedule. A finished stage only re-exports the model.
 train() {
   local resume=()
   [ -f "$work/mae/checkpoint/state.json" ] && resume=(--resume)
@@ -42,11 +44,13 @@ if [ -f "$work/mae/checkpoint/state.json" ]; then
   done_epochs=$(sed -n 's/^ *"epochs_done": *\([0-9]*\).*/\1/p' "$work/mae/checkpoint/state.json")
 fi
 [ "$done_epochs" -lt "$epochs" ] && train "$epochs"
-[ "$epochs2" -gt "$epochs" ] && train "$epochs2"
+[ "$done_epochs" -lt "$epochs2" ] && [ "$epochs2" -gt "$epochs" ] && train "$epochs2"
+[ "$epochs3" -gt "$epochs2" ] && train "$epochs3"
 
 echo "== tune the localization thresholds on the validation set"
 # localize.json: the MAE window ensemble (2 x 2 sub-patch shifts on a 1.41x zoomed map, 16 MAE
 # passes a frame; docs/localization.md); localize-plain.json: one MAE pass, for tight latency.
+# Each ends with the learned box score (step 11), kept if it wins in 2-fold cross-validation.
 $bin/anomnovic-train localize --mae "$work/mae/model" --set "$work/val" --shifts 2 --zoom 1.41 \
   --passes 3 --out "$work/mae/model/localize.json" --report "$work/localize_report.json" \
   --threads 2
