@@ -562,7 +562,7 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
     Cand& c = cands_[i];
     if (!c.alive) continue;
     c.score *= std::max(cfg_.score_floor, best_iou_[c.type][c.index]);
-    if (c.score < cfg_.min_score) c.alive = false;
+    if (!cfg_.rescore && c.score < cfg_.min_score) c.alive = false;  // else after step 11
   }
   std::sort(cands_.begin(), cands_.begin() + nc, order);
 
@@ -597,7 +597,14 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
       localize_detail::rescore_features(boxes_.data(), nb, i, fw, fh, f);
       cands_[i].score = localize_detail::rescore_score(cfg_.rescore_weight, cfg_.rescore_bias, f);
     }
-    for (int i = 0; i < nb; ++i) boxes_[i].score = cands_[i].score;
+    // min_score applies to the final score: compact the survivors in place (order kept).
+    int kept = 0;
+    for (int i = 0; i < nb; ++i) {
+      if (cands_[i].score < cfg_.min_score) continue;
+      boxes_[kept] = boxes_[i];
+      boxes_[kept++].score = cands_[i].score;
+    }
+    nb = kept;
     for (int i = 1; i < nb; ++i) {
       const Box b = boxes_[i];
       int j = i;

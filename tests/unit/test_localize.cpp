@@ -627,6 +627,15 @@ TEST(Localize, RescoreReordersBeforeTheCap) {
   const double z = 0.5 + std::log(256.0 / 4096.0 + 1e-6);  // 16 x 16 of a 64 x 64 frame
   EXPECT_FLOAT_EQ(top[0].score, static_cast<float>(1.0 / (1.0 + std::exp(-z))));
   EXPECT_EQ(top[0].source, all[2].source);
+  // min_score cuts on the final score: all step-9 scores are above 0.3, but only the large box's
+  // learned score (about 0.09) is above 0.05.
+  ASSERT_GT(all[2].score, 0.3f);
+  cfg.min_score = 0.05f;
+  Localizer cut = make(cfg, 64);
+  Box kept[16];
+  ASSERT_EQ(cut.run(m.out.data(), m.in.data(), 64, 64, kept), 1);
+  EXPECT_FLOAT_EQ(kept[0].x, 20.0f);
+  EXPECT_FLOAT_EQ(kept[0].score, top[0].score);
 }
 
 TEST(Localize, BoxFillIsComponentOverBoxPixels) {

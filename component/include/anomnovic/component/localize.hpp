@@ -32,7 +32,8 @@
 //  9. Score adjustment: score' = score * max(score_floor, best), best = the highest IoU (box IoU,
 //  or
 //     segmentation IoU if use_mask_iou) with any component of the other type found in step 5
-//     (before steps 7 and 8). Boxes with score' < min_score are dropped.
+//     (before steps 7 and 8). Boxes with score' < min_score are dropped (after step 11 instead
+//     when rescore is on).
 // 10. Box [x0, x1) x [y0, y1) in map pixels -> frame pixels by x * W/S, y * H/S (the frame was
 //     squash-resized to S x S), clipped to the frame; sorted by score descending (stable), at most
 //     max_detections (cut after step 11).
@@ -40,7 +41,7 @@
 //     rescore_weight[k] * f_k) over the box features of rescore_features() (its step-9 score,
 //     size, shape, rank, source, fill and overlaps with the other boxes of the frame), a logistic
 //     model that `anomnovic-train localize` fits on a validation set; boxes are re-sorted by
-//     score'' (stable) before the max_detections cut. min_score applies to the step-9 score.
+//     score'' (stable) before the max_detections cut; boxes with score'' < min_score are dropped.
 #pragma once
 
 #include <cstdint>
@@ -101,7 +102,7 @@ struct LocalizeConfig {
   int multi_intersect_count = 2;      // drop a box intersecting at least this many of the other
   float score_floor = 0.5f;           // score' = score * max(score_floor, best IoU); 1 disables
   bool use_mask_iou = false;          // best IoU from segmentations instead of boxes
-  float min_score = 0.0f;             // drop boxes with score' below this
+  float min_score = 0.0f;             // drop boxes whose final score (9 or 11) is below this
   // Step 6 (ours): score = (1 - score_mix) * lower-half mean of the component's own map +
   // score_mix * mean of the other map (S_r for a mask component, P_a * M_t for a recon one) over
   // the component's pixels, so that a box both maps agree on ranks higher. 0 = the paper's score.
