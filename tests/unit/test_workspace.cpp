@@ -615,6 +615,26 @@ TEST(WorkspaceCli, BadOptionsExit2MissingDataExit1) {
   fs::remove_all(out);
 }
 
+// anomnovic-train localize --init: a bad starting config stops the tuner before any work, with
+// the file and the problem named.
+TEST(LocalizeCli, BadInitExits2NamingTheFile) {
+  const fs::path out = fresh_dir("init");
+  fs::create_directories(out);
+  const std::string tool = std::string(ANOMNOVIC_TRAIN_PATH) + " localize --mae " + out.string() +
+                           " --set " + out.string() + " --out " + (out / "l.json").string();
+  const std::string bad = (out / "bad.json").string();
+  std::ofstream(bad) << R"({"rescore": {"weights": {"size": 1}}})";
+  auto r = run_command(tool + " --init " + bad);
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("--init: " + bad), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("unknown feature \"size\""), std::string::npos) << r.output;
+  r = run_command(tool + " --init " + (out / "none.json").string());
+  EXPECT_EQ(r.exit_code, 2) << r.output;
+  EXPECT_NE(r.output.find("none.json: cannot open"), std::string::npos) << r.output;
+  EXPECT_FALSE(fs::exists(out / "l.json"));
+  fs::remove_all(out);
+}
+
 // --min-spacing: every pair of a scene's objects is at least min_spacing * mean size apart on
 // the table; without it (the default, the shipped models' test sets) some pairs are closer.
 TEST(WorkspaceScenes, MinSpacingKeepsObjectsApart) {
