@@ -54,6 +54,19 @@ struct Score {
   std::size_t dets = 0;
 };
 
+// Class-agnostic COCO AP and AP50 of dets against gt (exactly `anomnovic eval --class-agnostic`).
+Score coco_score(const component::CocoGroundTruth& gt, const std::vector<CocoDetection>& dets) {
+  component::CocoEvalParams p;
+  p.use_cats = false;
+  const auto r = component::evaluate_coco(gt, dets, p);
+  Score s;
+  s.ap = std::max(0.0, r.stats[0]);
+  s.ap50 = std::max(0.0, r.stats[1]);
+  s.objective = s.ap + s.ap50;
+  s.dets = dets.size();
+  return s;
+}
+
 Score evaluate(const LocalizeConfig& lc, int size, const std::vector<Cached>& cache,
                const component::CocoGroundTruth& gt) {
   auto loc = component::Localizer::configure(lc, size, 100);
@@ -72,15 +85,7 @@ Score evaluate(const LocalizeConfig& lc, int size, const std::vector<Cached>& ca
       dets.push_back(d);
     }
   }
-  component::CocoEvalParams p;
-  p.use_cats = false;
-  const auto r = component::evaluate_coco(gt, dets, p);
-  Score s;
-  s.ap = std::max(0.0, r.stats[0]);
-  s.ap50 = std::max(0.0, r.stats[1]);
-  s.objective = s.ap + s.ap50;
-  s.dets = dets.size();
-  return s;
+  return coco_score(gt, dets);
 }
 
 // Step 11's training data: every box of `lc` (its rescore off) on every image, with its features
@@ -164,15 +169,7 @@ Score subset_score(const RescoreData& d, const std::vector<char>& in_subset,
     }
     dets.push_back(det);
   }
-  component::CocoEvalParams p;
-  p.use_cats = false;
-  const auto r = component::evaluate_coco(sub, dets, p);
-  Score s;
-  s.ap = std::max(0.0, r.stats[0]);
-  s.ap50 = std::max(0.0, r.stats[1]);
-  s.objective = s.ap + s.ap50;
-  s.dets = dets.size();
-  return s;
+  return coco_score(sub, dets);
 }
 
 // Fits the logistic model on the boxes of the images with in_subset[image].
