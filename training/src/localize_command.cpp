@@ -107,6 +107,7 @@ RescoreData collect_rescore_data(LocalizeConfig lc, int size, const std::vector<
   if (!loc) return d;
   std::vector<component::Box> boxes(static_cast<std::size_t>(cap));
   float f[component::kRescoreFeatures];
+  const auto thresholds = component::coco_iou_thresholds();
   for (std::size_t k = 0; k < cache.size(); ++k) {
     const Cached& c = cache[k];
     const int n = loc->run(c.out.data(), c.in.data(), c.width, c.height, boxes.data());
@@ -114,28 +115,22 @@ RescoreData collect_rescore_data(LocalizeConfig lc, int size, const std::vector<
       const auto& b = boxes[static_cast<std::size_t>(i)];
       component::localize_detail::rescore_features(boxes.data(), n, i, static_cast<float>(c.width),
                                                    static_cast<float>(c.height), f);
-      double best = 0.0;
-      for (const auto& a : gt.annotations) {
-        if (a.image_id != c.id) continue;
-        const double iw = std::max(0.0, std::min<double>(b.x + b.w, a.bbox[0] + a.bbox[2]) -
-                                            std::max<double>(b.x, a.bbox[0]));
-        const double ih = std::max(0.0, std::min<double>(b.y + b.h, a.bbox[1] + a.bbox[3]) -
-                                            std::max<double>(b.y, a.bbox[1]));
-        const double inter = iw * ih;
-        const double uni = double(b.w) * b.h + a.bbox[2] * a.bbox[3] - inter;
-        if (uni > 0) best = std::max(best, inter / uni);
-      }
-      int met = 0;
-      for (int t = 0; t < 10; ++t) met += best >= 0.5 + 0.05 * t - 1e-12;
       CocoDetection det;
       det.image_id = c.id;
       det.category_id = 1;
       det.bbox = {b.x, b.y, b.w, b.h};
       det.score = b.score;
+      double best = 0.0;
+      for (const auto& a : gt.annotations) {
+        if (a.image_id == c.id)
+          best = std::max(best, component::coco_box_iou(det.bbox, a.bbox, a.iscrowd));
+      }
+      int met = 0;
+      for (double t : thresholds) met += best >= t;
       d.dets.push_back(det);
       d.image.push_back(k);
       d.features.insert(d.features.end(), f, f + component::kRescoreFeatures);
-      d.label.push_back(met / 10.0);
+      d.label.push_back(met / static_cast<double>(thresholds.size()));
     }
   }
   return d;

@@ -229,8 +229,8 @@ float box_iou(const Component& a, const Component& b) noexcept;
 float box_intersect_over_min(const Component& a, const Component& b) noexcept;
 // Step 11's features of boxes[i] among boxes[0, n) (one frame, sorted by score descending, so
 // that i is the rank), written to f[kRescoreFeatures]: score s, s^2, ln(a) and ln(a)^2 with a =
-// box area / frame area + 1e-6, ln(w / max(h, 1)), its absolute value, rank / 10, n / 10, the
-// highest box IoU with another box, the number of other boxes with > 70 % of their area inside
+// box area / frame area + 1e-6, ln(max(w, 1) / max(h, 1)), its absolute value, rank / 10, n / 10,
+// the highest box IoU with another box, the number of other boxes with > 70 % of their area inside
 // this one, the number that hold > 70 % of this one, centre y / frame_h, centre x / frame_w,
 // 1 if its source is kRecon, 1 if kMerged, and its fill.
 void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame_h,
