@@ -462,23 +462,19 @@ TEST(Localize, ComponentCapIsCounted) {
 
 // --- step 5b: splitting components at their necks ---------------------------------------------
 
-// Two discs of radius 10 (centres 28 px apart) joined by a 3-px bridge, on a 64 x 64 map.
-Maps two_discs() {
+// Two discs on the row y = 32 of a 64 x 64 map, centres x0 and x1, joined by a 3-px bridge
+// (rows 31..33) over [bridge_x0, bridge_x1).
+Maps bridged_discs(int x0, int r0, int x1, int r1, int bridge_x0, int bridge_x1) {
   Maps m(64);
-  m.disc(16, 32, 10);
-  m.disc(44, 32, 10);
-  m.anomaly(24, 31, 37, 34);
+  m.disc(x0, 32, r0);
+  m.disc(x1, 32, r1);
+  m.anomaly(bridge_x0, 31, bridge_x1, 34);
   return m;
 }
-
-// A disc of radius 12 and one of radius 5 joined by a 3-px bridge, on a 64 x 64 map.
-Maps big_and_small_disc() {
-  Maps m(64);
-  m.disc(18, 32, 12);
-  m.disc(46, 32, 5);
-  m.anomaly(28, 31, 43, 34);
-  return m;
-}
+// Two discs of radius 10, centres 28 px apart.
+Maps two_discs() { return bridged_discs(16, 10, 44, 10, 24, 37); }
+// A disc of radius 12 and one of radius 5.
+Maps big_and_small_disc() { return bridged_discs(18, 12, 46, 5, 28, 43); }
 
 // Two discs of radius 10 joined by a 3-px bridge: one component until split_depth cuts the
 // bridge; then each disc comes back as its own box, the bridge shared at its midpoint.
