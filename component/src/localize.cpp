@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
 #include <string>
 
 namespace anomnovic::component {
@@ -120,6 +121,32 @@ float rescore_score(const float* weight, float bias, const float* f) noexcept {
   double z = bias;
   for (int k = 0; k < kRescoreFeatures; ++k) z += static_cast<double>(weight[k]) * f[k];
   return static_cast<float>(1.0 / (1.0 + std::exp(-z)));
+}
+
+int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score) noexcept {
+  for (int i = 1; i < n; ++i) {
+    const Box b = boxes[i];
+    int j = i;
+    for (; j > 0 && boxes[j - 1].score < b.score; --j) boxes[j] = boxes[j - 1];
+    boxes[j] = b;
+  }
+  int kept = 0;
+  for (int i = 0; i < n && kept < max_keep; ++i) {
+    const Box& b = boxes[i];
+    if (b.score < min_score) break;  // sorted: the rest are lower
+    const double area = static_cast<double>(b.w) * b.h;
+    bool keep = true;
+    for (int k = 0; k < kept && keep; ++k) {
+      const Box& c = boxes[k];
+      const double iw = std::max(0.0, std::min<double>(b.x + b.w, c.x + c.w) - std::max(b.x, c.x));
+      const double ih = std::max(0.0, std::min<double>(b.y + b.h, c.y + c.h) - std::max(b.y, c.y));
+      const double inter = iw * ih;
+      const double uni = area + static_cast<double>(c.w) * c.h - inter;
+      keep = !(uni > 0.0 && inter / uni > iou);
+    }
+    if (keep) boxes[kept++] = b;
+  }
+  return kept;
 }
 
 namespace {
@@ -267,7 +294,41 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   l.drop_.assign(2 * mc, 0);
   l.boxes_.assign(2 * mc, Box{});
   if (cfg.rescore) l.features_.assign(kRescoreFeatures, 0.0f);
+  if (!in01(cfg.variant_iou)) return range_error("variant_iou", cfg.variant_iou, "[0, 1]");
+  for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
+    const LocalizeConfig& vc = cfg.variants[v];
+    const std::string at = field("variants[") + std::to_string(v) + "]";
+    if (!vc.variants.empty()) {
+      return runtime::make_error(Status::kInvalidArgument,
+                                 at + ".variants: a variant has no variants of its own");
+    }
+    if (vc.mae_shifts != cfg.mae_shifts || vc.mae_zoom != cfg.mae_zoom) {
+      char msg[256];
+      std::snprintf(msg, sizeof(msg),
+                    ": mae_shifts / mae_zoom: expected the configuration's %d / %g, got %d / %g "
+                    "(variants are tuned on its maps: turn them off to change these)",
+                    cfg.mae_shifts, static_cast<double>(cfg.mae_zoom), vc.mae_shifts,
+                    static_cast<double>(vc.mae_zoom));
+      return runtime::make_error(Status::kInvalidArgument, at + msg);
+    }
+    auto member = configure(vc, map_size, max_detections);
+    if (!member) {
+      return runtime::make_error(member.error().code, at + ": " + member.error().message);
+    }
+    l.variants_.push_back(std::move(*member));
+  }
+  if (!cfg.variants.empty()) {
+    l.anom_sig_.assign(n, 0.0f);
+    l.recon_l1_.assign(n, 0.0f);
+    l.pooled_.assign((1 + cfg.variants.size()) * static_cast<std::size_t>(max_detections), Box{});
+  }
   return l;
+}
+
+int Localizer::dropped_components() const noexcept {
+  int d = dropped_;
+  for (const Localizer& v : variants_) d += v.dropped_;
+  return d;
 }
 
 namespace {
@@ -449,34 +510,80 @@ void Localizer::components(int type, const std::uint8_t* mask, const float* scor
 int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int frame_h,
                    Box* out) noexcept {
   if (frame_w <= 0 || frame_h <= 0) return -1;
+  const int nb = run_steps(mae_out, mae_in, frame_w, frame_h, nullptr);
+  if (variants_.empty()) {
+    const int count = std::min(nb, max_det_);
+    std::copy_n(boxes_.data(), count, out);
+    return count;
+  }
+  // 12: pool this configuration's boxes with its variants', then one NMS.
+  int n = std::min(nb, max_det_);
+  std::copy_n(boxes_.data(), n, pooled_.data());
+  for (Localizer& v : variants_) {
+    const int nv = std::min(v.run_steps(mae_out, mae_in, frame_w, frame_h, this), max_det_);
+    std::copy_n(v.boxes_.data(), nv, pooled_.data() + n);
+    n += nv;
+  }
+  const int count =
+      localize_detail::pool_nms(pooled_.data(), n, cfg_.variant_iou, max_det_, cfg_.min_score);
+  std::copy_n(pooled_.data(), count, out);
+  return count;
+}
+
+int Localizer::run_steps(const float* mae_out, const float* mae_in, int frame_w, int frame_h,
+                         const Localizer* shared) noexcept {
   const int s = size_;
   const std::size_t n = static_cast<std::size_t>(s) * s;
   const float* rec = mae_out;
   const float* table_logit = mae_out + 3 * n;
   const float* anom_logit = mae_out + 4 * n;
+  // A variant (shared = its configuration's Localizer, which ran first) reuses what does not
+  // depend on its own thresholds: the filtered table probability when its filter is the same,
+  // the anomaly sigmoid and the weighted reconstruction error. Same values, computed once.
+  const bool share_filter = shared != nullptr &&
+                            shared->cfg_.table_filter_radius == cfg_.table_filter_radius &&
+                            shared->cfg_.table_filter_border == cfg_.table_filter_border;
+  const float* w = cfg_.recon_channel_weight;
+  const bool share_error =
+      shared != nullptr && std::equal(w, w + 3, shared->cfg_.recon_channel_weight);
+  const bool keep = !anom_sig_.empty();  // this configuration has variants: keep for them
 
   // 1-2: table probability, circular mean filter, threshold.
-  for (std::size_t i = 0; i < n; ++i) table_prob_[i] = 1.0f / (1.0f + std::exp(-table_logit[i]));
-  localize_detail::circular_mean_filter(table_prob_.data(), s, cfg_.table_filter_radius,
-                                        cfg_.table_filter_border, prefix_.data(),
-                                        table_filt_.data());
-  for (std::size_t i = 0; i < n; ++i) table_mask_[i] = table_filt_[i] > cfg_.table_threshold;
+  const float* filt = table_filt_.data();
+  if (share_filter) {
+    filt = shared->table_filt_.data();
+  } else {
+    for (std::size_t i = 0; i < n; ++i) table_prob_[i] = 1.0f / (1.0f + std::exp(-table_logit[i]));
+    localize_detail::circular_mean_filter(table_prob_.data(), s, cfg_.table_filter_radius,
+                                          cfg_.table_filter_border, prefix_.data(),
+                                          table_filt_.data());
+  }
+  for (std::size_t i = 0; i < n; ++i) table_mask_[i] = filt[i] > cfg_.table_threshold;
 
   // 3-4: masked anomaly probability and reconstruction error score.
   const float inv_sr = 1.0f / cfg_.recon_scale;
-  const float* w = cfg_.recon_channel_weight;
   for (std::size_t i = 0; i < n; ++i) {
     const bool t = table_mask_[i] != 0;
-    const float pa = t ? 1.0f / (1.0f + std::exp(-anom_logit[i])) : 0.0f;
+    float pa = 0.0f;
+    if (shared != nullptr) {
+      pa = t ? shared->anom_sig_[i] : 0.0f;
+    } else if (keep) {
+      anom_sig_[i] = 1.0f / (1.0f + std::exp(-anom_logit[i]));
+      pa = t ? anom_sig_[i] : 0.0f;
+    } else if (t) {
+      pa = 1.0f / (1.0f + std::exp(-anom_logit[i]));
+    }
     anom_prob_[i] = pa;
     anom_mask_[i] = pa > cfg_.anomaly_threshold;
-    float sr = 0.0f;
-    if (t) {
-      const float l1 = w[0] * std::fabs(rec[i] - mae_in[i]) +
-                       w[1] * std::fabs(rec[n + i] - mae_in[n + i]) +
-                       w[2] * std::fabs(rec[2 * n + i] - mae_in[2 * n + i]);
-      sr = std::min(l1 * inv_sr, 1.0f);
+    float l1 = 0.0f;
+    if (share_error) {
+      l1 = shared->recon_l1_[i];
+    } else if (t || keep) {
+      l1 = w[0] * std::fabs(rec[i] - mae_in[i]) + w[1] * std::fabs(rec[n + i] - mae_in[n + i]) +
+           w[2] * std::fabs(rec[2 * n + i] - mae_in[2 * n + i]);
+      if (keep) recon_l1_[i] = l1;
     }
+    const float sr = t ? std::min(l1 * inv_sr, 1.0f) : 0.0f;
     recon_score_[i] = sr;
     recon_mask_[i] = sr > cfg_.recon_threshold;
   }
@@ -612,9 +719,7 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
       boxes_[j] = b;
     }
   }
-  const int count = std::min(nb, max_det_);
-  std::copy_n(boxes_.data(), count, out);
-  return count;
+  return nb;
 }
 
 }  // namespace anomnovic::component

@@ -44,6 +44,7 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
                       source + ": expected a JSON object, got " + type_name(j));
   }
   LocalizeConfig c = base;
+  const Json* variants = nullptr;
   for (auto it = j.begin(); it != j.end(); ++it) {
     const std::string& k = it.key();
     const Json& v = it.value();
@@ -115,6 +116,11 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
       if (!integer(c.mae_shifts)) return bad("an integer");
     } else if (k == "mae_zoom") {
       if (!num(c.mae_zoom)) return bad("a number");
+    } else if (k == "variant_iou") {
+      if (!num(c.variant_iou)) return bad("a number");
+    } else if (k == "variants") {
+      if (!v.is_array()) return bad("an array of configuration objects");
+      variants = &v;
     } else if (k == "rescore") {
       // false / null: off; else {"bias": b, "weights": {"<feature>": w, ...}} (absent: 0).
       if (v.is_null() || v == false) {
@@ -161,6 +167,27 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
                         source + ": unknown key \"" + k + "\" (see docs/localization.md)");
     }
   }
+  // Variants: each object's fields override this configuration's (whatever order the keys
+  // came in), so a variant lists only what differs.
+  if (variants != nullptr) {
+    c.variants.clear();
+    LocalizeConfig parent = c;
+    for (std::size_t i = 0; i < variants->size(); ++i) {
+      const Json& v = (*variants)[i];
+      const std::string at = source + ": \"variants\"[" + std::to_string(i) + "]";
+      if (!v.is_object()) {
+        return make_error(Status::kInvalidArgument,
+                          at + ": expected a configuration object, got " + v.dump());
+      }
+      if (v.contains("variants")) {
+        return make_error(Status::kInvalidArgument,
+                          at + ": a variant has no \"variants\" of its own");
+      }
+      auto r = parse_localize_config(v.dump(), at, parent);
+      if (!r) return r.error();
+      c.variants.push_back(std::move(*r));
+    }
+  }
   // Range checks: the Localizer's own (its messages name the field and the value).
   if (auto probe = Localizer::configure(c, 16, 1); !probe) {
     return make_error(Status::kInvalidArgument, source + ": " + probe.error().message);
@@ -183,7 +210,9 @@ Expected<LocalizeConfig> model_localize_config(const std::string& model_dir) {
   return load_localize_config(path);
 }
 
-std::string localize_config_to_json(const LocalizeConfig& c) {
+namespace {
+
+Json to_json(const LocalizeConfig& c) {
   Json j;
   j["table_filter_radius"] = c.table_filter_radius;
   j["table_filter_border"] =
@@ -218,7 +247,24 @@ std::string localize_config_to_json(const LocalizeConfig& c) {
   } else {
     j["rescore"] = false;
   }
-  return j.dump(2) + "\n";
+  j["variant_iou"] = shortest(c.variant_iou);
+  // Each variant as the fields in which it differs from this configuration.
+  Json vs = Json::array();
+  for (const LocalizeConfig& v : c.variants) {
+    const Json vj = to_json(v);
+    Json diff = Json::object();
+    for (auto it = vj.begin(); it != vj.end(); ++it) {
+      if (it.key() == "variants" || it.key() == "variant_iou") continue;
+      if (!j.contains(it.key()) || j[it.key()] != it.value()) diff[it.key()] = it.value();
+    }
+    vs.push_back(diff);
+  }
+  j["variants"] = vs;
+  return j;
 }
+
+}  // namespace
+
+std::string localize_config_to_json(const LocalizeConfig& c) { return to_json(c).dump(2) + "\n"; }
 
 }  // namespace anomnovic::component

@@ -187,15 +187,19 @@ runtime::Expected<NodeConfig> parse_node_config(const std::string& yaml_text,
   if (sub_map(top, "model", &n)) {
     MapReader r(n, "model", origin, &err);
     r.get("mae", &c.pipeline.model_dir, "a model directory");
+    std::string localize_file;
+    r.get("localize", &localize_file, "a localization JSON file");
     have_model = !c.pipeline.model_dir.empty();
     r.finish();
     c.pipeline.model_dir = resolve(c.pipeline.model_dir, base);
-    // The model's own tuned thresholds (<mae>/localize.json) are the base; `localize:` below
-    // overrides single fields.
+    // The model's own tuned thresholds (<mae>/localize.json, or model.localize, e.g. the
+    // model's localize-plain.json) are the base; `localize:` below overrides single fields.
     if (have_model && err.empty()) {
-      auto lc = model_localize_config(c.pipeline.model_dir);
+      auto lc = localize_file.empty() ? model_localize_config(c.pipeline.model_dir)
+                                      : load_localize_config(resolve(localize_file, base));
       if (!lc) {
-        err = origin + ": model.mae: " + lc.error().message;
+        err = origin + (localize_file.empty() ? ": model.mae: " : ": model.localize: ") +
+              lc.error().message;
       } else {
         c.pipeline.localize = *lc;
       }
@@ -288,6 +292,16 @@ runtime::Expected<NodeConfig> parse_node_config(const std::string& yaml_text,
     if (l.rescore && !had_rescore) {
       r.fail("rescore", "true needs the weights of a tuned localize.json (it has none)");
     }
+    r.get_float("variant_iou", &l.variant_iou);
+    // Like rescore: only off here (variants come from the model's localize.json).
+    bool variants = !l.variants.empty();
+    const bool had_variants = variants;
+    r.get("variants", &variants, "true or false");
+    if (variants && !had_variants) {
+      r.fail("variants", "true needs the variants of a tuned localize.json (it has none)");
+    }
+    // The variants' boxes are pooled by their learned scores: without it, no variants either.
+    if (!variants || !l.rescore) l.variants.clear();
     r.finish();
     if (err.empty()) {
       // The localizer's own range checks (it names the field); any map size will do.

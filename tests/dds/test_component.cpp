@@ -589,6 +589,51 @@ TEST(NodeConfigYaml, ModelRescoreCanBeTurnedOff) {
   fs::remove_all(dir);
 }
 
+// A model's variants (step 12) come from its localize.json; the YAML can only turn them off,
+// and turning the learned score off turns them off too (they are pooled by it).
+TEST(NodeConfigYaml, ModelVariantsCanBeTurnedOff) {
+  const fs::path dir =
+      fs::temp_directory_path() / ("anomnovic_variants_" + std::to_string(getpid()));
+  fs::create_directories(dir / "m");
+  std::ofstream(dir / "m" / "localize.json")
+      << R"({"rescore": {"bias": -1, "weights": {"score": 3}}, "variant_iou": 0.5,)"
+      << R"( "variants": [{"anomaly_threshold": 0.9}, {"split_depth": 4}]})";
+  const std::string origin = (dir / "node.yaml").string();
+  auto on = component::parse_node_config("model: {mae: m}\n", origin);
+  ASSERT_TRUE(on) << on.error().message;
+  ASSERT_EQ(on->pipeline.localize.variants.size(), 2u);
+  EXPECT_FLOAT_EQ(on->pipeline.localize.variants[0].anomaly_threshold, 0.9f);
+  EXPECT_TRUE(on->pipeline.localize.variants[1].rescore);  // inherited from the file's top level
+  EXPECT_FLOAT_EQ(on->pipeline.localize.variant_iou, 0.5f);
+  auto iou =
+      component::parse_node_config("model: {mae: m}\nlocalize: {variant_iou: 0.6}\n", origin);
+  ASSERT_TRUE(iou) << iou.error().message;
+  EXPECT_FLOAT_EQ(iou->pipeline.localize.variant_iou, 0.6f);
+  EXPECT_EQ(iou->pipeline.localize.variants.size(), 2u);
+  auto off = component::parse_node_config("model: {mae: m}\nlocalize: {variants: false}\n", origin);
+  ASSERT_TRUE(off) << off.error().message;
+  EXPECT_TRUE(off->pipeline.localize.variants.empty());
+  EXPECT_TRUE(off->pipeline.localize.rescore);
+  auto no_score =
+      component::parse_node_config("model: {mae: m}\nlocalize: {rescore: false}\n", origin);
+  ASSERT_TRUE(no_score) << no_score.error().message;
+  EXPECT_TRUE(no_score->pipeline.localize.variants.empty());
+  // model.localize picks another file of thresholds (relative to the YAML's folder), e.g. a
+  // model's localize-plain.json; a bad one is named.
+  std::ofstream(dir / "m" / "plain.json") << R"({"min_area": 7})";
+  auto plain = component::parse_node_config("model: {mae: m, localize: m/plain.json}\n", origin);
+  ASSERT_TRUE(plain) << plain.error().message;
+  EXPECT_EQ(plain->pipeline.localize.min_area, 7);
+  EXPECT_TRUE(plain->pipeline.localize.variants.empty());
+  auto missing = component::parse_node_config("model: {mae: m, localize: nope.json}\n", origin);
+  ASSERT_FALSE(missing);
+  EXPECT_NE(missing.error().message.find("model.localize: "), std::string::npos)
+      << missing.error().message;
+  EXPECT_NE(missing.error().message.find("nope.json: cannot open"), std::string::npos)
+      << missing.error().message;
+  fs::remove_all(dir);
+}
+
 TEST(NodeConfigYaml, EveryBadFieldIsNamed) {
   struct Case {
     const char* yaml;
@@ -612,6 +657,9 @@ TEST(NodeConfigYaml, EveryBadFieldIsNamed) {
       {"model: {mae: m}\nlocalize: {rescore: true}\n",
        "localize.rescore: true needs the weights of a tuned localize.json"},
       {"model: {mae: m}\nlocalize: {rescore: 1.5}\n", "localize.rescore"},
+      {"model: {mae: m}\nlocalize: {variants: true}\n",
+       "localize.variants: true needs the variants of a tuned localize.json"},
+      {"model: {mae: m}\nlocalize: {variant_iou: 2}\n", "variant_iou"},
       {"model: {mae: m}\nlocalize: {recon_channel_weight: [1, 2]}\n",
        "localize.recon_channel_weight"},
       {"model: {mae: m}\nhealth: {stale_after_s: 0}\n", "health.stale_after_s"},

@@ -634,6 +634,88 @@ TEST(Localize, RescoreReordersBeforeTheCap) {
   EXPECT_FLOAT_EQ(kept[0].score, top[0].score);
 }
 
+TEST(LocalizeScore, PoolNmsSortsStablyDedupesAndCuts) {
+  auto box = [](float x, float y, float w, float h, float score) {
+    Box b;
+    b.x = x, b.y = y, b.w = w, b.h = h, b.score = score;
+    return b;
+  };
+  // b overlaps a with IoU 0.6 (10 x 10 boxes 2.5 px apart: 75 / 125); c ties a's score.
+  Box in[5] = {box(0, 0, 10, 10, 0.5f), box(2.5f, 0, 10, 10, 0.9f), box(50, 50, 4, 4, 0.5f),
+               box(80, 0, 10, 10, 0.2f), box(0, 80, 10, 10, 0.01f)};
+  Box b[5];
+  std::copy_n(in, 5, b);
+  // At 0.5 the lower-scored a goes (IoU 0.6 > 0.5); ties keep their input order (a before c).
+  ASSERT_EQ(ld::pool_nms(b, 5, 0.5f, 10, 0.0f), 4);
+  EXPECT_FLOAT_EQ(b[0].score, 0.9f);
+  EXPECT_FLOAT_EQ(b[1].x, 50.0f);
+  EXPECT_FLOAT_EQ(b[2].x, 80.0f);
+  EXPECT_FLOAT_EQ(b[3].x, 0.0f);
+  EXPECT_FLOAT_EQ(b[3].y, 80.0f);
+  // At 0.65 both overlapping boxes stay, a before c (stable); the cap and min_score cut.
+  std::copy_n(in, 5, b);
+  ASSERT_EQ(ld::pool_nms(b, 5, 0.65f, 10, 0.0f), 5);
+  EXPECT_FLOAT_EQ(b[1].x, 0.0f);
+  EXPECT_FLOAT_EQ(b[1].y, 0.0f);
+  EXPECT_FLOAT_EQ(b[2].x, 50.0f);
+  std::copy_n(in, 5, b);
+  EXPECT_EQ(ld::pool_nms(b, 5, 0.65f, 2, 0.0f), 2);
+  std::copy_n(in, 5, b);
+  EXPECT_EQ(ld::pool_nms(b, 5, 0.65f, 10, 0.1f), 4);  // the 0.01 box is cut
+  // An identical duplicate is always dropped, even at IoU 0.99.
+  Box dup[2] = {box(5, 5, 20, 20, 0.3f), box(5, 5, 20, 20, 0.3f)};
+  EXPECT_EQ(ld::pool_nms(dup, 2, 0.99f, 10, 0.0f), 1);
+  EXPECT_EQ(ld::pool_nms(dup, 0, 0.5f, 10, 0.0f), 0);
+}
+
+TEST(Localize, VariantsPoolTheirBoxesWithTheConfigurations) {
+  Maps m(64);
+  m.anomaly(2, 2, 10, 10, 3.0f);     // P 0.95: found at threshold 0.9 and 0.6
+  m.anomaly(30, 30, 42, 40, 1.0f);   // P 0.73: only at threshold 0.6
+  m.anomaly(50, 2, 60, 12, 0.405f);  // P 0.6: at neither (0.6 is not > 0.6)
+  LocalizeConfig strict = small_config();
+  strict.anomaly_threshold = 0.9f;
+  LocalizeConfig loose = small_config();
+  loose.anomaly_threshold = 0.6f;
+  Box a[16], b[16], pooled[16];
+  Localizer ls = make(strict, 64), ll = make(loose, 64);
+  ASSERT_EQ(ls.run(m.out.data(), m.in.data(), 128, 128, a), 1);
+  ASSERT_EQ(ll.run(m.out.data(), m.in.data(), 128, 128, b), 2);
+  LocalizeConfig both = strict;
+  both.variants.push_back(loose);
+  Localizer lp = make(both, 64);
+  // The shared box comes once (the configuration's own, ahead of its equal-scored duplicate),
+  // then the variant's other box.
+  ASSERT_EQ(lp.run(m.out.data(), m.in.data(), 128, 128, pooled), 2);
+  EXPECT_FLOAT_EQ(pooled[0].x, a[0].x);
+  EXPECT_FLOAT_EQ(pooled[0].score, a[0].score);
+  EXPECT_FLOAT_EQ(pooled[1].x, 60.0f);
+  EXPECT_FLOAT_EQ(pooled[1].w, 24.0f);
+  EXPECT_FLOAT_EQ(pooled[1].score, b[1].score);
+  // The cap applies to the pool; min_score (the configuration's) too.
+  Localizer capped = make(both, 64, 1);
+  Box one[1];
+  ASSERT_EQ(capped.run(m.out.data(), m.in.data(), 128, 128, one), 1);
+  EXPECT_FLOAT_EQ(one[0].x, a[0].x);
+  both.min_score = (a[0].score + b[1].score) / 2;
+  Localizer cut = make(both, 64);
+  EXPECT_EQ(cut.run(m.out.data(), m.in.data(), 128, 128, pooled), 1);
+  // variant_iou 1 keeps even the exact duplicate (IoU 1 is not > 1).
+  both.min_score = 0.0f;
+  both.variant_iou = 1.0f;
+  Localizer all = make(both, 64);
+  EXPECT_EQ(all.run(m.out.data(), m.in.data(), 128, 128, pooled), 3);
+  // Dropped components of the variants are counted too.
+  LocalizeConfig tiny = small_config();
+  tiny.max_components = 1;
+  tiny.anomaly_threshold = 0.6f;
+  LocalizeConfig with_tiny = strict;
+  with_tiny.variants.push_back(tiny);
+  Localizer lt = make(with_tiny, 64);
+  lt.run(m.out.data(), m.in.data(), 128, 128, pooled);
+  EXPECT_EQ(lt.dropped_components(), 1);
+}
+
 TEST(Localize, BoxFillIsComponentOverBoxPixels) {
   Maps m(64);
   m.disc(20, 20, 6);          // 113 pixels in a 13 x 13 box
@@ -696,26 +778,41 @@ TEST(Localize, NoHeapAllocationPerFrame) {
   split.rescore = true;  // step 11 too: features, scores and the insertion sort
   split.rescore_bias = -1.0f;
   for (int k = 0; k < kRescoreFeatures; ++k) split.rescore_weight[k] = 0.1f * (k % 3) - 0.1f;
+  // Step 12 too: the split configuration with two variants of its own.
+  LocalizeConfig v1 = split, v2 = split;
+  v1.anomaly_threshold = 0.8f;
+  v2.split_depth = 0;
+  v2.recon_threshold = 0.9f;
+  LocalizeConfig pooled = split;
+  pooled.variants = {v1, v2};
+  pooled.variant_iou = 0.5f;
   Localizer l = make(cfg, s, 32);
   Localizer ls = make(split, s, 32);
+  Localizer lp = make(pooled, s, 32);
   Box boxes[32], again[32];
-  int total = 0, total_split = 0;
+  int total = 0, total_split = 0, total_pooled = 0;
   bool same = true;
-  testing::AllocCounter counter;
-  for (int i = 0; i < 40; ++i) {
-    const Maps& m = frames[i % frames.size()];
-    total += l.run(m.out.data(), m.in.data(), 1920, 1440, boxes);
-    const int n = ls.run(m.out.data(), m.in.data(), 1920, 1440, boxes);
-    total_split += n;
-    const int n2 = ls.run(m.out.data(), m.in.data(), 1920, 1440, again);
+  // Runs `loc` twice on m: the box count, and whether both runs agree bit for bit.
+  auto twice = [&](Localizer& loc, const Maps& m) {
+    const int n = loc.run(m.out.data(), m.in.data(), 1920, 1440, boxes);
+    const int n2 = loc.run(m.out.data(), m.in.data(), 1920, 1440, again);
     same = same && n == n2;
     for (int k = 0; same && k < n; ++k) {
       same = boxes[k].x == again[k].x && boxes[k].y == again[k].y && boxes[k].w == again[k].w &&
              boxes[k].h == again[k].h && boxes[k].score == again[k].score &&
              boxes[k].source == again[k].source;
     }
+    return n;
+  };
+  testing::AllocCounter counter;
+  for (int i = 0; i < 40; ++i) {
+    const Maps& m = frames[i % frames.size()];
+    total += l.run(m.out.data(), m.in.data(), 1920, 1440, boxes);
+    total_split += twice(ls, m);
+    total_pooled += twice(lp, m);
   }
   EXPECT_EQ(counter.allocations(), 0u);
+  EXPECT_GT(total_pooled, 40);    // the pool found boxes on every frame
   EXPECT_GT(total, 40);           // every frame found boxes
   EXPECT_GT(total_split, total);  // and the split found the pairs' halves
   EXPECT_TRUE(same);              // same maps -> same boxes, bit for bit

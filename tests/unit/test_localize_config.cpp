@@ -131,6 +131,73 @@ TEST(LocalizeConfigJson, ErrorsNameFileKeyAndValue) {
   EXPECT_NE(l.error().message.find("rescore_weight.rank"), std::string::npos) << l.error().message;
 }
 
+TEST(LocalizeConfigJson, VariantsAreWrittenAsDifferencesAndInheritTheRest) {
+  LocalizeConfig c;
+  c.anomaly_threshold = 0.7f;
+  c.min_area = 32;
+  c.variant_iou = 0.5f;
+  LocalizeConfig v = c;
+  v.anomaly_threshold = 0.9f;
+  v.rescore = true;
+  v.rescore_bias = -1.5f;
+  v.rescore_weight[15] = 3.0f;  // fill
+  c.variants.push_back(v);
+  v.rescore_weight[15] = 1.0f;
+  v.anomaly_threshold = 0.7f;
+  v.split_depth = 4;
+  c.variants.push_back(v);
+  const std::string text = localize_config_to_json(c);
+  // Each variant lists only what differs from its parent.
+  EXPECT_NE(text.find("\"anomaly_threshold\": 0.9,\n      \"rescore\""), std::string::npos) << text;
+  EXPECT_NE(text.find("\"split_depth\": 4"), std::string::npos) << text;
+  EXPECT_EQ(text.find("\"min_area\": 32", text.find("\"variants\"")), std::string::npos) << text;
+  auto back = parse_localize_config(text, "v.json");
+  ASSERT_TRUE(back) << back.error().message;
+  EXPECT_EQ(localize_config_to_json(*back), text);
+  ASSERT_EQ(back->variants.size(), 2u);
+  EXPECT_FLOAT_EQ(back->variant_iou, 0.5f);
+  EXPECT_FLOAT_EQ(back->variants[0].anomaly_threshold, 0.9f);
+  EXPECT_EQ(back->variants[0].min_area, 32);  // inherited
+  EXPECT_FLOAT_EQ(back->variants[0].rescore_weight[15], 3.0f);
+  EXPECT_EQ(back->variants[1].split_depth, 4);
+  EXPECT_FLOAT_EQ(back->variants[1].anomaly_threshold, 0.7f);
+  // Inheritance does not depend on the key order: "variants" before the parent's fields.
+  auto early =
+      parse_localize_config(R"({"variants": [{"split_depth": 2}], "min_area": 9})", "e.json");
+  ASSERT_TRUE(early) << early.error().message;
+  ASSERT_EQ(early->variants.size(), 1u);
+  EXPECT_EQ(early->variants[0].min_area, 9);
+  EXPECT_EQ(early->variants[0].split_depth, 2);
+  EXPECT_EQ(early->split_depth, 0);
+  // An empty list turns a base's variants off.
+  auto off = parse_localize_config(R"({"variants": []})", "o.json", c);
+  ASSERT_TRUE(off);
+  EXPECT_TRUE(off->variants.empty());
+}
+
+TEST(LocalizeConfigJson, VariantErrorsNameTheVariant) {
+  auto expect_error = [](const std::string& text, const std::string& needle) {
+    auto r = parse_localize_config(text, "cfg.json");
+    ASSERT_FALSE(r) << text;
+    EXPECT_NE(r.error().message.find(needle), std::string::npos) << r.error().message;
+  };
+  expect_error(R"({"variants": 3})", "\"variants\": expected an array of configuration objects");
+  expect_error(R"({"variants": [{}, 5]})",
+               "cfg.json: \"variants\"[1]: expected a configuration object, got 5");
+  expect_error(R"({"variants": [{"min_area": "x"}]})",
+               "cfg.json: \"variants\"[0]: \"min_area\": expected an integer, got \"x\"");
+  expect_error(R"({"variants": [{"anomaly_treshold": 1}]})",
+               "\"variants\"[0]: unknown key \"anomaly_treshold\"");
+  expect_error(R"({"variants": [{"variants": []}]})",
+               "\"variants\"[0]: a variant has no \"variants\" of its own");
+  expect_error(R"({"variants": [{"mae_zoom": 2}]})",
+               "variants[0]: mae_shifts / mae_zoom: expected the configuration's 1 / 1, got 1 / 2");
+  expect_error(
+      R"({"variants": [{"anomaly_threshold": 2}]})",
+      "\"variants\"[0]: LocalizeConfig.anomaly_threshold: expected a value in [0, 1], got 2");
+  expect_error(R"({"variant_iou": 1.5})", "variant_iou: expected a value in [0, 1], got 1.5");
+}
+
 TEST(LocalizeConfigJson, ModelDirectoryFileIsOptionalButChecked) {
   namespace fs = std::filesystem;
   const fs::path dir = fs::temp_directory_path() / ("anomnovic_lc_" + std::to_string(getpid()));

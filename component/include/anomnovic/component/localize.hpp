@@ -42,6 +42,11 @@
 //     size, shape, rank, source, fill and overlaps with the other boxes of the frame), a logistic
 //     model that `anomnovic-train localize` fits on a validation set; boxes are re-sorted by
 //     score'' (stable) before the max_detections cut; boxes with score'' < min_score are dropped.
+// 12. Optional (variants): every variant configuration runs steps 1-11 on the same maps (each with
+//     its own thresholds and learned score, at most max_detections boxes each); the boxes of this
+//     configuration and of its variants are pooled, sorted by score (stable: this configuration
+//     first, then the variants in order) and deduplicated by greedy NMS (box IoU > variant_iou
+//     with a kept box drops a box), then cut to max_detections and min_score.
 #pragma once
 
 #include <cstdint>
@@ -130,6 +135,12 @@ struct LocalizeConfig {
   bool rescore = false;
   float rescore_bias = 0.0f;
   float rescore_weight[kRescoreFeatures] = {};  // per feature, kRescoreFeatureNames order
+  // Step 12 (ours, not in the paper): variant configurations run on the same maps, their boxes
+  // pooled with this one's by score and deduplicated by NMS at variant_iou. Each needs the same
+  // mae_shifts / mae_zoom and no variants of its own. Empty = off (steps 1-11 only). Meaningful
+  // with the learned score on everywhere: its scores are calibrated across configurations.
+  std::vector<LocalizeConfig> variants;
+  float variant_iou = 0.65f;
 };
 
 // A connected component in map pixels (debug / tests): box [x0, x1) x [y0, y1).
@@ -165,7 +176,8 @@ class Localizer {
   std::span<const Component> recon_components() const noexcept {
     return {comps_[1].data(), static_cast<std::size_t>(n_comps_[1])};
   }
-  int dropped_components() const noexcept { return dropped_; }  // over max_components, last run
+  // Over max_components in the last run (this configuration's and its variants').
+  int dropped_components() const noexcept;
   int map_size() const noexcept { return size_; }
   int max_detections() const noexcept { return max_det_; }
   const LocalizeConfig& config() const noexcept { return cfg_; }
@@ -179,6 +191,10 @@ class Localizer {
     bool merged;
   };
   Localizer() = default;
+  // Steps 1-11 into boxes_; returns the box count before the max_detections cut. A variant gets
+  // its configuration's Localizer (which ran this frame first) as `shared`.
+  int run_steps(const float* mae_out, const float* mae_in, int frame_w, int frame_h,
+                const Localizer* shared) noexcept;
   void components(int type, const std::uint8_t* mask, const float* score) noexcept;
   // Step 5b on the component in queue_[0, area) (its pixels labelled kVisiting, bounding box
   // [x0, x1] x [y0, y1] inclusive): returns the number of cores; when >= 2, part_[p] holds the
@@ -209,8 +225,12 @@ class Localizer {
   std::vector<float> best_iou_[2];
   std::vector<Cand> cands_;
   std::vector<std::uint8_t> drop_;
-  std::vector<Box> boxes_;       // step 10: every surviving box in frame pixels
-  std::vector<float> features_;  // step 11: kRescoreFeatures per box
+  std::vector<Box> boxes_;           // step 10: every surviving box in frame pixels
+  std::vector<float> features_;      // step 11: kRescoreFeatures per box
+  std::vector<Localizer> variants_;  // step 12
+  std::vector<float> anom_sig_;      // with variants: sigmoid(anomaly logit) on every pixel
+  std::vector<float> recon_l1_;      // with variants: sum_c w_c |Î_c - I_c| on every pixel
+  std::vector<Box> pooled_;          // step 12: (1 + variants) * max_detections boxes
 };
 
 // Building blocks (exposed for tests; all no-alloc, buffers supplied by the caller).
@@ -237,6 +257,10 @@ void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame
                       float* f) noexcept;
 // sigmoid(bias + w . f) in double, as float.
 float rescore_score(const float* weight, float bias, const float* f) noexcept;
+// Step 12's dedupe, in place: stable sort of boxes[0, n) by score descending (insertion sort),
+// then greedy NMS (a box whose IoU with a kept box is > iou is dropped), keeping at most
+// max_keep boxes with score >= min_score at the front. Returns their count.
+int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score) noexcept;
 
 }  // namespace localize_detail
 

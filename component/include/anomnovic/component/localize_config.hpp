@@ -6,7 +6,9 @@
 // any subset may be given, the others keep their defaults. table_filter_border is "valid_mean"
 // or "zero"; recon_channel_weight is an array of 3 numbers. Unknown keys, wrong types and out-of-
 // range values are errors naming the file, the key, the expected type or range and the value.
-// Keys starting with "_" are ignored (comments, provenance such as "_tuned_on").
+// Keys starting with "_" are ignored (comments, provenance such as "_tuned_on"). "variants" is an
+// array of objects, each holding the fields in which a variant differs from the file's own
+// configuration (the others are inherited, whatever the key order); it is written that way too.
 #pragma once
 
 #include <string>
