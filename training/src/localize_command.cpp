@@ -21,6 +21,7 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <iterator>
 #include <nlohmann/json.hpp>
 #include <string>
 #include <vector>
@@ -102,6 +103,7 @@ RescoreData collect_rescore_data(LocalizeConfig lc, int size, const std::vector<
                                  const component::CocoGroundTruth& gt) {
   RescoreData d;
   lc.rescore = false;
+  lc.variants.clear();
   const int cap = 2 * lc.max_components;  // every survivor: the features see the whole frame
   auto loc = component::Localizer::configure(lc, size, cap);
   if (!loc) return d;
@@ -181,6 +183,90 @@ LogisticFit fit_subset(const RescoreData& d, const std::vector<char>& in_subset,
   return fit_logistic(x, component::kRescoreFeatures, y, l2);
 }
 
+// A configuration's boxes with learned scores: `cv` scored by the fit on the other half of the
+// images (for cross-validation), `all` by `fit_all`, the fit on every image.
+struct ScoredBoxes {
+  const RescoreData* data = nullptr;
+  std::vector<float> cv;
+  LogisticFit fit_all;
+};
+
+ScoredBoxes score_boxes(const RescoreData& d, const std::vector<char> fold[2], double l2) {
+  ScoredBoxes sb;
+  sb.data = &d;
+  sb.cv.assign(d.dets.size(), 0.0f);
+  for (int h = 0; h < 2; ++h) {
+    const LogisticFit f = fit_subset(d, fold[1 - h], l2);
+    float w[component::kRescoreFeatures];
+    for (int j = 0; j < component::kRescoreFeatures; ++j) w[j] = static_cast<float>(f.weight[j]);
+    for (std::size_t i = 0; i < d.dets.size(); ++i) {
+      if (!fold[h][d.image[i]]) continue;
+      sb.cv[i] = component::localize_detail::rescore_score(
+          w, static_cast<float>(f.bias), d.features.data() + i * component::kRescoreFeatures);
+    }
+  }
+  sb.fit_all = fit_subset(d, std::vector<char>(fold[0].size(), 1), l2);
+  return sb;
+}
+
+// Step 12 as the Localizer runs it, on the cross-validation scores of `members` (the first is
+// the configuration itself): per image, each member's boxes by score (stable), at most 100 of
+// them, pooled in member order and deduplicated by localize_detail::pool_nms. Returns the mean
+// over the two halves of the pooled boxes' AP + AP50.
+double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members, float iou,
+                           const std::vector<char> fold[2], const std::vector<Cached>& cache,
+                           const component::CocoGroundTruth& gt) {
+  constexpr int kCap = 100;
+  // Box indices per member and image, in the order the member's Localizer emits them.
+  std::vector<std::vector<std::vector<std::size_t>>> per(members.size());
+  for (std::size_t m = 0; m < members.size(); ++m) {
+    per[m].resize(cache.size());
+    const RescoreData& d = *members[m]->data;
+    for (std::size_t i = 0; i < d.dets.size(); ++i) per[m][d.image[i]].push_back(i);
+    for (auto& v : per[m]) {
+      std::stable_sort(v.begin(), v.end(), [&](std::size_t a, std::size_t b) {
+        return members[m]->cv[a] > members[m]->cv[b];
+      });
+      if (v.size() > kCap) v.resize(kCap);
+    }
+  }
+  double objective = 0.0;
+  std::vector<component::Box> pool;
+  for (int h = 0; h < 2; ++h) {
+    RescoreData pooled;
+    std::vector<char> all_of_h(cache.size(), 0);
+    for (std::size_t k = 0; k < cache.size(); ++k) {
+      if (!fold[h][k]) continue;
+      all_of_h[k] = 1;
+      pool.clear();
+      for (std::size_t m = 0; m < members.size(); ++m) {
+        const RescoreData& d = *members[m]->data;
+        for (std::size_t i : per[m][k]) {
+          const auto& bb = d.dets[i].bbox;
+          component::Box b;
+          b.x = static_cast<float>(bb[0]), b.y = static_cast<float>(bb[1]);
+          b.w = static_cast<float>(bb[2]), b.h = static_cast<float>(bb[3]);
+          b.score = members[m]->cv[i];
+          pool.push_back(b);
+        }
+      }
+      const int n = component::localize_detail::pool_nms(pool.data(), static_cast<int>(pool.size()),
+                                                         iou, kCap, 0.0f);
+      for (int i = 0; i < n; ++i) {
+        CocoDetection det;
+        det.image_id = cache[k].id;
+        det.category_id = 1;
+        det.bbox = {pool[i].x, pool[i].y, pool[i].w, pool[i].h};
+        det.score = pool[i].score;
+        pooled.dets.push_back(det);
+        pooled.image.push_back(k);
+      }
+    }
+    objective += subset_score(pooled, all_of_h, cache, gt, nullptr).objective / 2;
+  }
+  return objective;
+}
+
 }  // namespace
 
 int localize_main(int argc, char** argv) {
@@ -191,6 +277,8 @@ int localize_main(int argc, char** argv) {
   double zoom = 1.0;
   bool rescore = true;
   double rescore_l2 = 1.0;
+  int max_variants = 8;
+  double variant_min_gain = 0.003;
   component::RuntimeOptions rt_opts;
   app.add_option("--mae", mae_dir, "MAE model directory")->required();
   app.add_option("--set", set_dir,
@@ -216,6 +304,15 @@ int localize_main(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--rescore-l2", rescore_l2, "L2 penalty of the score's logistic fit")
       ->capture_default_str();
+  app.add_option("--variants", max_variants,
+                 "at most this many variant configurations (LocalizeConfig::variants, step 12), "
+                 "chosen greedily by 2-fold cross-validated AP + AP50 of the pooled boxes; 0: "
+                 "none (needs the learned score)")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 16));
+  app.add_option("--variant-min-gain", variant_min_gain,
+                 "add a variant only if it raises the cross-validated AP + AP50 by more than this")
+      ->capture_default_str();
   component::add_runtime_options(&app, &rt_opts);
   try {
     app.parse(argc, argv);
@@ -232,6 +329,7 @@ int localize_main(int argc, char** argv) {
     }
     start = *lc;
     start.rescore = false;
+    start.variants.clear();  // chosen again in step 4
     if (app.count("--shifts") == 0) shifts = start.mae_shifts;
     if (app.count("--zoom") == 0) zoom = start.mae_zoom;
   }
@@ -386,13 +484,13 @@ int localize_main(int argc, char** argv) {
   // images (even / odd index) and scored on the other, it beats the step-9 scores in AP + AP50
   // averaged over the two halves; then refitted on all images.
   nlohmann::ordered_json rescore_info = nullptr;
+  std::vector<char> fold[2];
+  for (int h = 0; h < 2; ++h) {
+    fold[h].resize(cache.size());
+    for (std::size_t k = 0; k < cache.size(); ++k)
+      fold[h][k] = (k % 2) == static_cast<std::size_t>(h);
+  }
   if (rescore) {
-    std::vector<char> fold[2];
-    for (int h = 0; h < 2; ++h) {
-      fold[h].resize(cache.size());
-      for (std::size_t k = 0; k < cache.size(); ++k)
-        fold[h][k] = (k % 2) == static_cast<std::size_t>(h);
-    }
     // Mean over the two halves of AP + AP50: step-9 scores (before) and learned (after).
     auto cross_validate = [&](const RescoreData& d, double* before, double* after) {
       *before = *after = 0.0;
@@ -430,6 +528,135 @@ int localize_main(int argc, char** argv) {
                     {"kept", keep}};
   }
 
+  // 4. Variants (step 12): candidates are the tuned configuration with one field changed, each
+  // with its own learned score. Greedy forward selection: add the candidate that raises the
+  // pooled boxes' cross-validated AP + AP50 most, while it does.
+  nlohmann::ordered_json variants_info = nullptr;
+  if (best.rescore && max_variants > 0) {
+    struct Candidate {
+      std::string name;
+      LocalizeConfig cfg;
+    };
+    std::vector<Candidate> cands;
+    struct VariantAxis {
+      const char* name;
+      std::vector<double> values;
+      double current;
+      void (*set)(LocalizeConfig&, double);
+    };
+    const VariantAxis vaxes[] = {
+        {"anomaly_threshold",
+         {0.5, 0.6, 0.8, 0.9},
+         best.anomaly_threshold,
+         [](LocalizeConfig& c, double x) { c.anomaly_threshold = float(x); }},
+        {"table_threshold",
+         {0.5, 0.9},
+         best.table_threshold,
+         [](LocalizeConfig& c, double x) { c.table_threshold = float(x); }},
+        {"recon_threshold",
+         {0.3, 0.9},
+         best.recon_threshold,
+         [](LocalizeConfig& c, double x) { c.recon_threshold = float(x); }},
+        {"split_depth",
+         {0, 4, 12},
+         double(best.split_depth),
+         [](LocalizeConfig& c, double x) { c.split_depth = int(x); }},
+        {"min_area",
+         {8, 128},
+         double(best.min_area),
+         [](LocalizeConfig& c, double x) { c.min_area = int(x); }},
+    };
+    constexpr std::size_t kPairAxes = 4;  // pairs of changes among the first four axes
+    const std::size_t na = std::size(vaxes);
+    for (std::size_t a = 0; a < na; ++a) {
+      for (double v : vaxes[a].values) {
+        if (v == vaxes[a].current) continue;
+        LocalizeConfig c = best;
+        vaxes[a].set(c, v);
+        char buf[96];
+        std::snprintf(buf, sizeof(buf), "%s=%g", vaxes[a].name, v);
+        cands.push_back({buf, c});
+      }
+    }
+    for (std::size_t a = 0; a < kPairAxes; ++a) {
+      for (std::size_t b = a + 1; b < kPairAxes; ++b) {
+        for (double v : vaxes[a].values) {
+          for (double w : vaxes[b].values) {
+            if (v == vaxes[a].current || w == vaxes[b].current) continue;
+            LocalizeConfig c = best;
+            vaxes[a].set(c, v);
+            vaxes[b].set(c, w);
+            char buf[96];
+            std::snprintf(buf, sizeof(buf), "%s=%g,%s=%g", vaxes[a].name, v, vaxes[b].name, w);
+            cands.push_back({buf, c});
+          }
+        }
+      }
+    }
+    std::vector<RescoreData> data;
+    data.reserve(cands.size() + 1);
+    std::vector<ScoredBoxes> scored;
+    scored.reserve(cands.size() + 1);
+    data.push_back(collect_rescore_data(best, s, cache, *gt));
+    scored.push_back(score_boxes(data.back(), fold, rescore_l2));
+    for (const Candidate& c : cands) {
+      data.push_back(collect_rescore_data(c.cfg, s, cache, *gt));
+      scored.push_back(score_boxes(data.back(), fold, rescore_l2));
+    }
+    std::vector<const ScoredBoxes*> members = {&scored[0]};
+    const double alone = pooled_cv_objective(members, best.variant_iou, fold, cache, *gt);
+    double current = alone;
+    std::vector<std::size_t> chosen;
+    std::fprintf(stderr, "%s: variants: %zu candidates, pooled 2-fold AP + AP50 %.4f alone\n", tag,
+                 cands.size(), alone);
+    while (static_cast<int>(chosen.size()) < max_variants) {
+      std::size_t pick = cands.size();
+      double pick_obj = current + variant_min_gain;  // each variant costs a Localizer pass
+      for (std::size_t c = 0; c < cands.size(); ++c) {
+        if (std::find(chosen.begin(), chosen.end(), c) != chosen.end()) continue;
+        if (!scored[c + 1].fit_all.converged) continue;
+        members.push_back(&scored[c + 1]);
+        const double obj = pooled_cv_objective(members, best.variant_iou, fold, cache, *gt);
+        members.pop_back();
+        if (obj > pick_obj) pick = c, pick_obj = obj;
+      }
+      if (pick == cands.size()) break;
+      chosen.push_back(pick);
+      members.push_back(&scored[pick + 1]);
+      current = pick_obj;
+      // The pool's NMS threshold, again for the grown pool.
+      for (double iou : {0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75}) {
+        const double obj = pooled_cv_objective(members, float(iou), fold, cache, *gt);
+        if (obj > current + 1e-9) best.variant_iou = float(iou), current = obj;
+      }
+      std::fprintf(stderr,
+                   "%s: variants: + %-40s -> pooled 2-fold AP + AP50 %.4f (variant_iou %g)\n", tag,
+                   cands[pick].name.c_str(), current, best.variant_iou);
+    }
+    nlohmann::ordered_json names = nlohmann::ordered_json::array();
+    for (std::size_t c : chosen) {
+      LocalizeConfig v = cands[c].cfg;
+      const LogisticFit& f = scored[c + 1].fit_all;
+      v.rescore = true;
+      v.rescore_bias = static_cast<float>(f.bias);
+      for (int j = 0; j < component::kRescoreFeatures; ++j)
+        v.rescore_weight[j] = static_cast<float>(f.weight[j]);
+      best.variants.push_back(v);
+      names.push_back(cands[c].name);
+    }
+    if (!chosen.empty()) {
+      const Score sc = evaluate(best, s, cache, *gt);
+      record(best, sc);
+      std::fprintf(stderr, "%s: with %zu variants on the whole set -> AP %.4f AP50 %.4f\n", tag,
+                   chosen.size(), sc.ap, sc.ap50);
+      best_score = sc;
+    }
+    variants_info = {{"candidates", cands.size()},
+                     {"cv_objective_before", alone},
+                     {"cv_objective_after", current},
+                     {"chosen", names}};
+  }
+
   nlohmann::ordered_json j =
       nlohmann::ordered_json::parse(component::localize_config_to_json(best));
   j["_tuned_on"] = {{"set", fs::path(set_dir).filename().string()},
@@ -438,6 +665,7 @@ int localize_main(int argc, char** argv) {
                     {"AP", best_score.ap},
                     {"AP50", best_score.ap50},
                     {"rescore", rescore_info},
+                    {"variants", variants_info},
                     {"tool", "anomnovic-train localize"}};
   {
     std::ofstream f(out);
