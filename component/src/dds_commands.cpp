@@ -186,14 +186,17 @@ bool wait_writer_matched(dds::DataWriter* w, double seconds) {
   return false;
 }
 
-// Boxes of one Detection2DArray drawn onto an RGB image (returned as BGR for OpenCV).
-cv::Mat annotate(const RgbImage& image, const vision_msgs::msg::Detection2DArray& d) {
+// Boxes of one Detection2DArray drawn onto an RGB image (returned as BGR for OpenCV); boxes whose
+// first hypothesis scores below min_score are not drawn.
+cv::Mat annotate(const RgbImage& image, const vision_msgs::msg::Detection2DArray& d,
+                 double min_score) {
   cv::Mat rgb(image.height, image.width, CV_8UC3, const_cast<std::uint8_t*>(image.pixels.data()));
   cv::Mat bgr;
   cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
   const int thick = std::max(1, image.width / 400);
   const double font = std::max(0.5, image.width / 1280.0);
   for (const auto& det : d.detections()) {
+    if (!det.results().empty() && det.results()[0].hypothesis().score() < min_score) continue;
     const auto& b = det.bbox();
     const double x0 = b.center().position().x() - 0.5 * b.size_x();
     const double y0 = b.center().position().y() - 0.5 * b.size_y();
@@ -216,8 +219,8 @@ cv::Mat annotate(const RgbImage& image, const vision_msgs::msg::Detection2DArray
 
 // annotate() written as PNG.
 bool write_annotated(const RgbImage& image, const vision_msgs::msg::Detection2DArray& d,
-                     const std::string& path) {
-  const cv::Mat bgr = annotate(image, d);
+                     const std::string& path, double min_score) {
+  const cv::Mat bgr = annotate(image, d, min_score);
   try {
     return cv::imwrite(path, bgr);
   } catch (const cv::Exception&) {
@@ -501,6 +504,7 @@ struct EchoArgs {
   double timeout_s = 0.0;
   bool loopback = false;
   std::string qos_file;
+  double min_score = 0.1;  // boxes drawn (printed lines keep every box)
 };
 
 int echo_command(const EchoArgs& a) {
@@ -580,12 +584,12 @@ int echo_command(const EchoArgs& a) {
         } else {
           if (!a.out.empty()) {
             const std::string dst = (fs::path(a.out) / (src.stem().string() + ".png")).string();
-            if (!write_annotated(*img, d, dst)) {
+            if (!write_annotated(*img, d, dst, a.min_score)) {
               std::fprintf(stderr, "%s: %s: cannot write PNG\n", tag, dst.c_str());
             }
           }
           if (a.window) {
-            cv::imshow(kWindow, annotate(*img, d));
+            cv::imshow(kWindow, annotate(*img, d, a.min_score));
             cv::waitKey(1);
           }
         }
@@ -608,7 +612,8 @@ struct DemoArgs {
   std::string cpus;
   int domain = -1;
   int max_detections = 32;
-  std::string localize;  // thresholds JSON; empty: <model>/localize.json
+  std::string localize;    // thresholds JSON; empty: <model>/localize.json
+  double min_score = 0.1;  // boxes drawn on the annotated frames (latency.json counts all)
 };
 
 struct Series {
@@ -786,7 +791,7 @@ int demo_command(const DemoArgs& a) {
     if (itd == last_by_frame.end()) continue;
     const std::string dst =
         (fs::path(a.out) / (fs::path(li.name).stem().string() + ".png")).string();
-    if (write_annotated(li.image, itd->second, dst)) ++written;
+    if (write_annotated(li.image, itd->second, dst, a.min_score)) ++written;
   }
   nlohmann::json j;
   j["model"] = a.model;
@@ -873,6 +878,9 @@ void add_dds_commands(CLI::App* app, int* exit_code) {
   echo->add_option("--images", ea->images, "folder holding the images named by frame_id");
   echo->add_option("--count", ea->count, "exit after N messages");
   echo->add_option("--timeout", ea->timeout_s, "exit after S seconds without a message");
+  echo->add_option("--min-score", ea->min_score,
+                   "draw only boxes scored at least this (the printed lines have every box)")
+      ->capture_default_str();
   add_peer_options(echo, &ea->domain, &ea->loopback, &ea->qos_file);
   echo->callback([ea, exit_code] { *exit_code = echo_command(*ea); });
 
@@ -890,6 +898,8 @@ void add_dds_commands(CLI::App* app, int* exit_code) {
   demo->add_option("--localize", da->localize,
                    "localization thresholds JSON (default: the model's localize.json; e.g. its "
                    "localize-plain.json for one MAE pass per frame)");
+  demo->add_option("--min-score", da->min_score, "draw only boxes scored at least this")
+      ->capture_default_str();
   demo->callback([da, exit_code] { *exit_code = demo_command(*da); });
 }
 

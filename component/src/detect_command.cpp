@@ -127,7 +127,7 @@ std::string detect_images_list_path(const std::string& out) {
 
 RgbImage render_detect_viz(const RgbImage& image, const float* mae_out,
                            const runtime::MaeConfig& config, const Localizer& loc, const Box* boxes,
-                           int n_boxes, const char* const* labels) {
+                           int n_boxes, const char* const* labels, float min_score) {
   const int s = loc.map_size();
   const int pw = kVizPanelWidth;
   const int ph = std::max(
@@ -191,8 +191,11 @@ RgbImage render_detect_viz(const RgbImage& image, const float* mae_out,
   cv::Mat merged = input.clone();
   const double fx = static_cast<double>(pw) / image.width;
   const double fy = static_cast<double>(ph) / image.height;
+  int drawn = 0;
   for (int i = 0; i < n_boxes; ++i) {
     const Box& b = boxes[i];
+    if (b.score < min_score) continue;
+    ++drawn;
     const cv::Scalar color = b.source == BoxSource::kMerged ? cv::Scalar(0, 255, 0)
                              : b.source == BoxSource::kMask ? cv::Scalar(0, 0, 255)
                                                             : cv::Scalar(255, 128, 0);
@@ -212,7 +215,14 @@ RgbImage render_detect_viz(const RgbImage& image, const float* mae_out,
     cv::putText(merged, label, cv::Point(p0.x + 2, ty - 3), cv::FONT_HERSHEY_SIMPLEX, 0.4,
                 cv::Scalar(0, 0, 0), 1, cv::LINE_AA);
   }
-  place_panel(&canvas, 2, 1, pw, ph, merged, "merged boxes");
+  std::string title = "merged boxes";
+  if (drawn < n_boxes) {
+    char buf[96];
+    std::snprintf(buf, sizeof(buf), "merged boxes (%d of %d: score >= %.2f)", drawn, n_boxes,
+                  static_cast<double>(min_score));
+    title = buf;
+  }
+  place_panel(&canvas, 2, 1, pw, ph, merged, title.c_str());
 
   cv::Mat rgb;
   cv::cvtColor(canvas, rgb, cv::COLOR_BGR2RGB);
@@ -428,8 +438,8 @@ int run_detect_command(const DetectCommandArgs& a, std::FILE* err) {
         viz_name = name + ".png";
         viz_names.insert(viz_name);
       }
-      const RgbImage viz =
-          render_detect_viz(*image, shifts.output(), cfg, *loc, boxes.data(), n, labels.data());
+      const RgbImage viz = render_detect_viz(*image, shifts.output(), cfg, *loc, boxes.data(), n,
+                                             labels.data(), a.viz_min_score);
       cv::Mat rgb(viz.height, viz.width, CV_8UC3, const_cast<std::uint8_t*>(viz.pixels.data()));
       cv::Mat bgr;
       cv::cvtColor(rgb, bgr, cv::COLOR_RGB2BGR);
@@ -490,6 +500,11 @@ void add_detect_command(CLI::App* app, int* exit_code) {
   cmd->add_option("--out", args->out, "Output COCO results JSON (plus <out>.images.json)")
       ->required();
   cmd->add_option("--viz", args->viz_dir, "Write a Fig. 2 style PNG per image to DIR");
+  cmd->add_option("--viz-min-score", args->viz_min_score,
+                  "Draw only the boxes scored at least this in the last --viz panel (the JSON "
+                  "has every box)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.0f, 1.0f));
   cmd->add_option("--localize", args->localize_config,
                   "Localization thresholds (JSON, docs/localization.md; default: the MAE "
                   "directory's localize.json if present, else the built-in defaults)");

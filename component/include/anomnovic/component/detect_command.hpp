@@ -52,7 +52,8 @@ struct DetectCommandArgs {
   std::string image;  // exactly one of image / images_dir
   std::string images_dir;
   std::string out;
-  std::string viz_dir;  // empty: no visualisation
+  std::string viz_dir;         // empty: no visualisation
+  float viz_min_score = 0.1f;  // boxes drawn in the viz's last panel (the JSON has them all)
   // Localization thresholds (localize_config.hpp); empty: <mae_dir>/localize.json if it exists,
   // else LocalizeConfig{}. A bad file is a fatal error (exit 1) naming the file and key.
   std::string localize_config;
@@ -83,11 +84,13 @@ inline constexpr int kVizTitleHeight = 24;
 // components' boxes on the input; row 2: reconstruction (MAE channels 0-2 de-normalised with
 // mean / std) | S_r as a JET heat map with the reconstruction components' boxes | the final boxes
 // with "<noun> 0.87" labels (labels[i], "object" where labels or labels[i] is null or empty;
-// the number is the box's anomaly score). Returns interleaved RGB of size
+// the number is the box's score); boxes scored below min_score are left out of that panel, whose
+// title then counts them. Returns interleaved RGB of size
 // (3 * kVizPanelWidth) x (2 * (panel height + kVizTitleHeight)). Offline code (allocates).
 RgbImage render_detect_viz(const RgbImage& image, const float* mae_out,
                            const runtime::MaeConfig& config, const Localizer& loc, const Box* boxes,
-                           int n_boxes, const char* const* labels = nullptr);
+                           int n_boxes, const char* const* labels = nullptr,
+                           float min_score = 0.0f);
 
 // Registers `anomnovic detect`; the callback sets *exit_code.
 void add_detect_command(CLI::App* app, int* exit_code);
