@@ -290,10 +290,10 @@ target_compile_definitions(test_workspace PRIVATE
 add_dependencies(test_workspace anomnovic-train)
 
 # The shipped workspace model end to end (issue 4): fresh test scenes -> detect -> eval.
-# Floors: models/workspace-mae-s/MODEL_CARD.md's measured AP50 0.699 / AP 0.376 on these 20 scenes
-# (0.550 / 0.289 on the 200 test scenes) minus a margin; session 6's files (70 epochs, no learned
-# score) score 0.596 / 0.295 here, session 4's one-pass thresholds 0.342 / 0.133, a broken or
-# random model ~0.
+# Floors: models/workspace-mae-s/MODEL_CARD.md's measured AP50 0.788 / AP 0.486 on these 20 scenes
+# (0.683 / 0.365 on the 200 test scenes) minus a margin; the files without their variants (session
+# 7's) score 0.699 / 0.376 here, session 6's files (70 epochs, no learned score) 0.596 / 0.295,
+# session 4's one-pass thresholds 0.342 / 0.133, a broken or random model ~0.
 anomnovic_add_test(test_shipped_model model training/test_shipped_model.cpp)
 target_link_libraries(test_shipped_model PRIVATE nlohmann_json::nlohmann_json)
 target_compile_definitions(test_shipped_model PRIVATE
@@ -301,5 +301,5 @@ target_compile_definitions(test_shipped_model PRIVATE
   ANOMNOVIC_TRAIN_PATH="$<TARGET_FILE:anomnovic-train>"
   ANOMNOVIC_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/workspace-mae-s"
   ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
-  ANOMNOVIC_MIN_AP50=0.60 ANOMNOVIC_MIN_AP=0.30)
+  ANOMNOVIC_MIN_AP50=0.70 ANOMNOVIC_MIN_AP=0.40)
 add_dependencies(test_shipped_model anomnovic anomnovic-train)
