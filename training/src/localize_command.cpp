@@ -329,7 +329,8 @@ int localize_main(int argc, char** argv) {
     }
     start = *lc;
     start.rescore = false;
-    start.variants.clear();  // chosen again in step 4
+    start.variants.clear();  // chosen again in step 4, from the default pool NMS threshold
+    start.variant_iou = LocalizeConfig{}.variant_iou;
     if (app.count("--shifts") == 0) shifts = start.mae_shifts;
     if (app.count("--zoom") == 0) zoom = start.mae_zoom;
   }
