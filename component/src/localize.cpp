@@ -149,6 +149,29 @@ int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score) noexce
   return kept;
 }
 
+void pool_support(Box* boxes, const std::uint8_t* member, int n, int members, float iou,
+                  float weight) noexcept {
+  if (members < 2) return;
+  for (int i = 0; i < n; ++i) {
+    bool seen[kMaxVariants + 1] = {};
+    const Box& b = boxes[i];
+    const double area = static_cast<double>(b.w) * b.h;
+    int k = 0;
+    for (int j = 0; j < n; ++j) {
+      if (member[j] == member[i] || seen[member[j]]) continue;
+      const Box& c = boxes[j];
+      const double iw = std::max(0.0, std::min<double>(b.x + b.w, c.x + c.w) - std::max(b.x, c.x));
+      const double ih = std::max(0.0, std::min<double>(b.y + b.h, c.y + c.h) - std::max(b.y, c.y));
+      const double inter = iw * ih;
+      const double uni = area + static_cast<double>(c.w) * c.h - inter;
+      if (uni > 0.0 && inter / uni > iou) seen[member[j]] = true, ++k;
+    }
+    const double s = std::clamp(static_cast<double>(b.score), 1e-6, 1.0 - 1e-6);
+    const double z = std::log(s / (1.0 - s)) + weight * k / static_cast<double>(members - 1);
+    boxes[i].score = static_cast<float>(1.0 / (1.0 + std::exp(-z)));
+  }
+}
+
 namespace {
 long long box_area(const Component& a) noexcept {
   return static_cast<long long>(std::max(a.x1 - a.x0, 0)) * std::max(a.y1 - a.y0, 0);
@@ -295,6 +318,16 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   l.boxes_.assign(2 * mc, Box{});
   if (cfg.rescore) l.features_.assign(kRescoreFeatures, 0.0f);
   if (!in01(cfg.variant_iou)) return range_error("variant_iou", cfg.variant_iou, "[0, 1]");
+  if (!in01(cfg.variant_support_iou)) {
+    return range_error("variant_support_iou", cfg.variant_support_iou, "[0, 1]");
+  }
+  if (!(std::isfinite(cfg.variant_support) && cfg.variant_support >= 0.0f &&
+        cfg.variant_support <= 100.0f)) {
+    return range_error("variant_support", cfg.variant_support, "[0, 100]");
+  }
+  if (cfg.variants.size() > static_cast<std::size_t>(kMaxVariants)) {
+    return range_error("variants (count)", static_cast<double>(cfg.variants.size()), "[0, 32]");
+  }
   for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
     const LocalizeConfig& vc = cfg.variants[v];
     const std::string at = field("variants[") + std::to_string(v) + "]";
@@ -321,6 +354,7 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
     l.anom_sig_.assign(n, 0.0f);
     l.recon_l1_.assign(n, 0.0f);
     l.pooled_.assign((1 + cfg.variants.size()) * static_cast<std::size_t>(max_detections), Box{});
+    l.pooled_member_.assign(l.pooled_.size(), 0);
   }
   return l;
 }
@@ -519,10 +553,18 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
   // 12: pool this configuration's boxes with its variants', then one NMS.
   int n = std::min(nb, max_det_);
   std::copy_n(boxes_.data(), n, pooled_.data());
-  for (Localizer& v : variants_) {
+  std::fill_n(pooled_member_.data(), n, std::uint8_t{0});
+  for (std::size_t m = 0; m < variants_.size(); ++m) {
+    Localizer& v = variants_[m];
     const int nv = std::min(v.run_steps(mae_out, mae_in, frame_w, frame_h, this), max_det_);
     std::copy_n(v.boxes_.data(), nv, pooled_.data() + n);
+    std::fill_n(pooled_member_.data() + n, nv, static_cast<std::uint8_t>(m + 1));
     n += nv;
+  }
+  if (cfg_.variant_support > 0.0f) {
+    localize_detail::pool_support(pooled_.data(), pooled_member_.data(), n,
+                                  static_cast<int>(variants_.size()) + 1, cfg_.variant_support_iou,
+                                  cfg_.variant_support);
   }
   const int count =
       localize_detail::pool_nms(pooled_.data(), n, cfg_.variant_iou, max_det_, cfg_.min_score);

@@ -118,6 +118,10 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
       if (!num(c.mae_zoom)) return bad("a number");
     } else if (k == "variant_iou") {
       if (!num(c.variant_iou)) return bad("a number");
+    } else if (k == "variant_support") {
+      if (!num(c.variant_support)) return bad("a number");
+    } else if (k == "variant_support_iou") {
+      if (!num(c.variant_support_iou)) return bad("a number");
     } else if (k == "variants") {
       if (!v.is_array()) return bad("an array of configuration objects");
       variants = &v;
@@ -248,13 +252,15 @@ Json to_json(const LocalizeConfig& c) {
     j["rescore"] = false;
   }
   j["variant_iou"] = shortest(c.variant_iou);
+  j["variant_support"] = shortest(c.variant_support);
+  j["variant_support_iou"] = shortest(c.variant_support_iou);
   // Each variant as the fields in which it differs from this configuration.
   Json vs = Json::array();
   for (const LocalizeConfig& v : c.variants) {
     const Json vj = to_json(v);
     Json diff = Json::object();
     for (auto it = vj.begin(); it != vj.end(); ++it) {
-      if (it.key() == "variants" || it.key() == "variant_iou") continue;
+      if (it.key().rfind("variant", 0) == 0) continue;  // the pool's own fields
       if (!j.contains(it.key()) || j[it.key()] != it.value()) diff[it.key()] = it.value();
     }
     vs.push_back(diff);

@@ -668,6 +668,34 @@ TEST(LocalizeScore, PoolNmsSortsStablyDedupesAndCuts) {
   EXPECT_EQ(ld::pool_nms(dup, 0, 0.5f, 10, 0.0f), 0);
 }
 
+TEST(LocalizeScore, PoolSupportRaisesBoxesOtherMembersAgreeOn) {
+  auto box = [](float x, float w, float score) {
+    Box b;
+    b.x = x, b.y = 0, b.w = w, b.h = 10, b.score = score;
+    return b;
+  };
+  // Three members. The first box (member 0) is found by member 1 (IoU 1) and twice by member 2
+  // (IoU 0.9 and 0.95, counted once); the box at x 50 (member 0) by nobody: the one at x 55
+  // (member 1) overlaps it at IoU 1 / 3.
+  Box boxes[6] = {box(0, 10, 0.5f),      box(0, 10, 0.4f),  box(1, 9, 0.3f),
+                  box(0.5f, 9.5f, 0.2f), box(50, 10, 0.6f), box(55, 10, 0.1f)};
+  const std::uint8_t member[6] = {0, 1, 2, 2, 0, 1};
+  auto expect = [](double s, int k) {
+    return static_cast<float>(1.0 / (1.0 + std::exp(-(std::log(s / (1 - s)) + 2.0 * k / 2.0))));
+  };
+  ld::pool_support(boxes, member, 6, 3, 0.7f, 2.0f);
+  EXPECT_FLOAT_EQ(boxes[0].score, expect(0.5, 2));
+  EXPECT_FLOAT_EQ(boxes[1].score, expect(0.4, 2));  // members 0 and 2
+  EXPECT_FLOAT_EQ(boxes[2].score, expect(0.3, 2));  // its twin in member 2 does not count
+  EXPECT_FLOAT_EQ(boxes[4].score, 0.6f);            // k = 0: unchanged
+  EXPECT_FLOAT_EQ(boxes[5].score, 0.1f);
+  // One member: nothing to agree with.
+  Box one[1] = {box(0, 10, 0.5f)};
+  const std::uint8_t m0[1] = {0};
+  ld::pool_support(one, m0, 1, 1, 0.7f, 2.0f);
+  EXPECT_FLOAT_EQ(one[0].score, 0.5f);
+}
+
 TEST(Localize, VariantsPoolTheirBoxesWithTheConfigurations) {
   Maps m(64);
   m.anomaly(2, 2, 10, 10, 3.0f);     // P 0.95: found at threshold 0.9 and 0.6
@@ -714,6 +742,15 @@ TEST(Localize, VariantsPoolTheirBoxesWithTheConfigurations) {
   Localizer lt = make(with_tiny, 64);
   lt.run(m.out.data(), m.in.data(), 128, 128, pooled);
   EXPECT_EQ(lt.dropped_components(), 1);
+  // The agreement term: the shared box (found by both members) rises, the other does not.
+  both.variant_iou = 0.65f;
+  both.variant_support = 2.0f;
+  Localizer agree = make(both, 64);
+  ASSERT_EQ(agree.run(m.out.data(), m.in.data(), 128, 128, pooled), 2);
+  const double s0 = a[0].score;
+  EXPECT_FLOAT_EQ(pooled[0].score,
+                  static_cast<float>(1.0 / (1.0 + std::exp(-(std::log(s0 / (1 - s0)) + 2.0)))));
+  EXPECT_FLOAT_EQ(pooled[1].score, b[1].score);
 }
 
 TEST(Localize, BoxFillIsComponentOverBoxPixels) {
@@ -786,6 +823,7 @@ TEST(Localize, NoHeapAllocationPerFrame) {
   LocalizeConfig pooled = split;
   pooled.variants = {v1, v2};
   pooled.variant_iou = 0.5f;
+  pooled.variant_support = 1.5f;
   Localizer l = make(cfg, s, 32);
   Localizer ls = make(split, s, 32);
   Localizer lp = make(pooled, s, 32);

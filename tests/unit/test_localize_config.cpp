@@ -136,6 +136,8 @@ TEST(LocalizeConfigJson, VariantsAreWrittenAsDifferencesAndInheritTheRest) {
   c.anomaly_threshold = 0.7f;
   c.min_area = 32;
   c.variant_iou = 0.5f;
+  c.variant_support = 2.0f;
+  c.variant_support_iou = 0.6f;
   LocalizeConfig v = c;
   v.anomaly_threshold = 0.9f;
   v.rescore = true;
@@ -156,6 +158,8 @@ TEST(LocalizeConfigJson, VariantsAreWrittenAsDifferencesAndInheritTheRest) {
   EXPECT_EQ(localize_config_to_json(*back), text);
   ASSERT_EQ(back->variants.size(), 2u);
   EXPECT_FLOAT_EQ(back->variant_iou, 0.5f);
+  EXPECT_FLOAT_EQ(back->variant_support, 2.0f);
+  EXPECT_FLOAT_EQ(back->variant_support_iou, 0.6f);
   EXPECT_FLOAT_EQ(back->variants[0].anomaly_threshold, 0.9f);
   EXPECT_EQ(back->variants[0].min_area, 32);  // inherited
   EXPECT_FLOAT_EQ(back->variants[0].rescore_weight[15], 3.0f);
@@ -196,6 +200,12 @@ TEST(LocalizeConfigJson, VariantErrorsNameTheVariant) {
       R"({"variants": [{"anomaly_threshold": 2}]})",
       "\"variants\"[0]: LocalizeConfig.anomaly_threshold: expected a value in [0, 1], got 2");
   expect_error(R"({"variant_iou": 1.5})", "variant_iou: expected a value in [0, 1], got 1.5");
+  expect_error(R"({"variant_support": -1})", "variant_support: expected a value in [0, 100]");
+  expect_error(R"({"variant_support_iou": 2})",
+               "variant_support_iou: expected a value in [0, 1], got 2");
+  std::string many = R"({"variants": [)";
+  for (int i = 0; i < 33; ++i) many += i ? ", {}" : "{}";
+  expect_error(many + "]}", "variants (count): expected a value in [0, 32], got 33");
 }
 
 TEST(LocalizeConfigJson, ModelDirectoryFileIsOptionalButChecked) {

@@ -213,9 +213,10 @@ ScoredBoxes score_boxes(const RescoreData& d, const std::vector<char> fold[2], d
 // the configuration itself): per image, each member's boxes by score (stable), at most 100 of
 // them, pooled in member order and deduplicated by localize_detail::pool_nms. Returns the mean
 // over the two halves of the pooled boxes' AP + AP50.
-double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members, float iou,
-                           const std::vector<char> fold[2], const std::vector<Cached>& cache,
-                           const component::CocoGroundTruth& gt) {
+double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members,
+                           const LocalizeConfig& pool_cfg, const std::vector<char> fold[2],
+                           const std::vector<Cached>& cache, const component::CocoGroundTruth& gt) {
+  const float iou = pool_cfg.variant_iou;
   constexpr int kCap = 100;
   // Box indices per member and image, in the order the member's Localizer emits them.
   std::vector<std::vector<std::vector<std::size_t>>> per(members.size());
@@ -232,6 +233,7 @@ double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members, float
   }
   double objective = 0.0;
   std::vector<component::Box> pool;
+  std::vector<std::uint8_t> member;
   for (int h = 0; h < 2; ++h) {
     RescoreData pooled;
     std::vector<char> all_of_h(cache.size(), 0);
@@ -239,6 +241,7 @@ double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members, float
       if (!fold[h][k]) continue;
       all_of_h[k] = 1;
       pool.clear();
+      member.clear();
       for (std::size_t m = 0; m < members.size(); ++m) {
         const RescoreData& d = *members[m]->data;
         for (std::size_t i : per[m][k]) {
@@ -248,7 +251,14 @@ double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members, float
           b.w = static_cast<float>(bb[2]), b.h = static_cast<float>(bb[3]);
           b.score = members[m]->cv[i];
           pool.push_back(b);
+          member.push_back(static_cast<std::uint8_t>(m));
         }
+      }
+      if (pool_cfg.variant_support > 0.0f) {
+        component::localize_detail::pool_support(
+            pool.data(), member.data(), static_cast<int>(pool.size()),
+            static_cast<int>(members.size()), pool_cfg.variant_support_iou,
+            pool_cfg.variant_support);
       }
       const int n = component::localize_detail::pool_nms(pool.data(), static_cast<int>(pool.size()),
                                                          iou, kCap, 0.0f);
@@ -331,6 +341,8 @@ int localize_main(int argc, char** argv) {
     start.rescore = false;
     start.variants.clear();  // chosen again in step 4, from the default pool NMS threshold
     start.variant_iou = LocalizeConfig{}.variant_iou;
+    start.variant_support = LocalizeConfig{}.variant_support;
+    start.variant_support_iou = LocalizeConfig{}.variant_support_iou;
     if (app.count("--shifts") == 0) shifts = start.mae_shifts;
     if (app.count("--zoom") == 0) zoom = start.mae_zoom;
   }
@@ -605,7 +617,7 @@ int localize_main(int argc, char** argv) {
       scored.push_back(score_boxes(data.back(), fold, rescore_l2));
     }
     std::vector<const ScoredBoxes*> members = {&scored[0]};
-    const double alone = pooled_cv_objective(members, best.variant_iou, fold, cache, *gt);
+    const double alone = pooled_cv_objective(members, best, fold, cache, *gt);
     double current = alone;
     std::vector<std::size_t> chosen;
     std::fprintf(stderr, "%s: variants: %zu candidates, pooled 2-fold AP + AP50 %.4f alone\n", tag,
@@ -617,7 +629,7 @@ int localize_main(int argc, char** argv) {
         if (std::find(chosen.begin(), chosen.end(), c) != chosen.end()) continue;
         if (!scored[c + 1].fit_all.converged) continue;
         members.push_back(&scored[c + 1]);
-        const double obj = pooled_cv_objective(members, best.variant_iou, fold, cache, *gt);
+        const double obj = pooled_cv_objective(members, best, fold, cache, *gt);
         members.pop_back();
         if (obj > pick_obj) pick = c, pick_obj = obj;
       }
@@ -627,12 +639,32 @@ int localize_main(int argc, char** argv) {
       current = pick_obj;
       // The pool's NMS threshold, again for the grown pool.
       for (double iou : {0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75}) {
-        const double obj = pooled_cv_objective(members, float(iou), fold, cache, *gt);
+        LocalizeConfig trial = best;
+        trial.variant_iou = float(iou);
+        const double obj = pooled_cv_objective(members, trial, fold, cache, *gt);
         if (obj > current + 1e-9) best.variant_iou = float(iou), current = obj;
       }
       std::fprintf(stderr,
                    "%s: variants: + %-40s -> pooled 2-fold AP + AP50 %.4f (variant_iou %g)\n", tag,
                    cands[pick].name.c_str(), current, best.variant_iou);
+    }
+    // The agreement term for the chosen pool.
+    const double before_support = current;
+    if (!chosen.empty()) {
+      for (double si : {0.5, 0.6, 0.7, 0.8}) {
+        for (double sw : {0.5, 1.0, 2.0, 3.0, 4.0}) {
+          LocalizeConfig trial = best;
+          trial.variant_support = float(sw), trial.variant_support_iou = float(si);
+          const double obj = pooled_cv_objective(members, trial, fold, cache, *gt);
+          if (obj > current + 1e-9) {
+            best.variant_support = float(sw), best.variant_support_iou = float(si);
+            current = obj;
+          }
+        }
+      }
+      std::fprintf(stderr,
+                   "%s: variants: agreement weight %g at IoU %g -> pooled 2-fold AP + AP50 %.4f\n",
+                   tag, best.variant_support, best.variant_support_iou, current);
     }
     nlohmann::ordered_json names = nlohmann::ordered_json::array();
     for (std::size_t c : chosen) {
@@ -654,6 +686,7 @@ int localize_main(int argc, char** argv) {
     }
     variants_info = {{"candidates", cands.size()},
                      {"cv_objective_before", alone},
+                     {"cv_objective_without_agreement", before_support},
                      {"cv_objective_after", current},
                      {"chosen", names}};
   }

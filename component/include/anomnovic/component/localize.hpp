@@ -139,9 +139,16 @@ struct LocalizeConfig {
   // pooled with this one's by score and deduplicated by NMS at variant_iou. Each needs the same
   // mae_shifts / mae_zoom and no variants of its own. Empty = off (steps 1-11 only). Meaningful
   // with the learned score on everywhere: its scores are calibrated across configurations.
-  std::vector<LocalizeConfig> variants;
+  std::vector<LocalizeConfig> variants;  // at most kMaxVariants
   float variant_iou = 0.65f;
+  // Step 12's agreement term: before the NMS, each pooled box's score becomes
+  // sigmoid(logit(score) + variant_support * k / V), k = how many of the other V pool members
+  // (the configuration and its variants) have a box with box IoU > variant_support_iou with it.
+  // 0 = off.
+  float variant_support = 0.0f;
+  float variant_support_iou = 0.7f;
 };
+inline constexpr int kMaxVariants = 32;
 
 // A connected component in map pixels (debug / tests): box [x0, x1) x [y0, y1).
 struct Component {
@@ -225,12 +232,13 @@ class Localizer {
   std::vector<float> best_iou_[2];
   std::vector<Cand> cands_;
   std::vector<std::uint8_t> drop_;
-  std::vector<Box> boxes_;           // step 10: every surviving box in frame pixels
-  std::vector<float> features_;      // step 11: kRescoreFeatures per box
-  std::vector<Localizer> variants_;  // step 12
-  std::vector<float> anom_sig_;      // with variants: sigmoid(anomaly logit) on every pixel
-  std::vector<float> recon_l1_;      // with variants: sum_c w_c |Î_c - I_c| on every pixel
-  std::vector<Box> pooled_;          // step 12: (1 + variants) * max_detections boxes
+  std::vector<Box> boxes_;                   // step 10: every surviving box in frame pixels
+  std::vector<float> features_;              // step 11: kRescoreFeatures per box
+  std::vector<Localizer> variants_;          // step 12
+  std::vector<float> anom_sig_;              // with variants: sigmoid(anomaly logit) on every pixel
+  std::vector<float> recon_l1_;              // with variants: sum_c w_c |Î_c - I_c| on every pixel
+  std::vector<Box> pooled_;                  // step 12: (1 + variants) * max_detections boxes
+  std::vector<std::uint8_t> pooled_member_;  // step 12: which member each pooled box came from
 };
 
 // Building blocks (exposed for tests; all no-alloc, buffers supplied by the caller).
@@ -261,6 +269,11 @@ float rescore_score(const float* weight, float bias, const float* f) noexcept;
 // then greedy NMS (a box whose IoU with a kept box is > iou is dropped), keeping at most
 // max_keep boxes with score >= min_score at the front. Returns their count.
 int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score) noexcept;
+// Step 12's agreement term, in place: boxes[i] comes from pool member member[i] (of `members`,
+// at most kMaxVariants + 1); its score becomes sigmoid(logit(s) + weight * k / (members - 1)), k =
+// the number of other members with a box of box IoU > iou with it (s clamped to [1e-6, 1 - 1e-6]).
+void pool_support(Box* boxes, const std::uint8_t* member, int n, int members, float iou,
+                  float weight) noexcept;
 
 }  // namespace localize_detail
 
