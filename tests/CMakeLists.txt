@@ -290,8 +290,8 @@ target_compile_definitions(test_workspace PRIVATE
 add_dependencies(test_workspace anomnovic-train)
 
 # The shipped workspace model end to end (issue 4): fresh test scenes -> detect -> eval.
-# Floors: models/workspace-mae-s/MODEL_CARD.md's measured AP50 0.788 / AP 0.486 on these 20 scenes
-# (0.683 / 0.365 on the 200 test scenes) minus a margin; the files without their variants (session
+# Floors: models/workspace-mae-s/MODEL_CARD.md's measured AP50 0.801 / AP 0.492 on these 20 scenes
+# (0.691 / 0.381 on the 200 test scenes) minus a margin; the files without their variants (session
 # 7's) score 0.699 / 0.376 here, session 6's files (70 epochs, no learned score) 0.596 / 0.295,
 # session 4's one-pass thresholds 0.342 / 0.133, a broken or random model ~0.
 anomnovic_add_test(test_shipped_model model training/test_shipped_model.cpp)
