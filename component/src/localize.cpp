@@ -14,6 +14,22 @@ namespace localize_detail {
 namespace {
 constexpr int kMaxRadius = 32;
 
+// Intersection area of two frame-pixel boxes, in double.
+double box_intersection(const Box& b, const Box& c) noexcept {
+  const double iw = std::max(0.0, std::min<double>(b.x + b.w, c.x + c.w) - std::max(b.x, c.x));
+  const double ih = std::max(0.0, std::min<double>(b.y + b.h, c.y + c.h) - std::max(b.y, c.y));
+  return iw * ih;
+}
+
+double box_area(const Box& b) noexcept { return static_cast<double>(b.w) * b.h; }
+
+// Box IoU > iou (false for two empty boxes).
+bool iou_above(const Box& b, const Box& c, float iou) noexcept {
+  const double inter = box_intersection(b, c);
+  const double uni = box_area(b) + box_area(c) - inter;
+  return uni > 0.0 && inter / uni > iou;
+}
+
 // Largest h with h^2 <= r^2 - dy^2, for dy in [-r, r].
 void disc_half_widths(int radius, int* hw) noexcept {
   for (int dy = -radius; dy <= radius; ++dy) {
@@ -81,7 +97,7 @@ float lower_half_mean(float* values, int n) noexcept {
 void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame_h,
                       float* f) noexcept {
   const Box& b = boxes[i];
-  const double area = static_cast<double>(b.w) * b.h;
+  const double area = box_area(b);
   const double la = std::log(area / (static_cast<double>(frame_w) * frame_h) + 1e-6);
   const double lr = std::log(std::max(b.w, 1.0f) / static_cast<double>(std::max(b.h, 1.0f)));
   double max_iou = 0.0;
@@ -89,10 +105,8 @@ void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame
   for (int j = 0; j < n; ++j) {
     if (j == i) continue;
     const Box& c = boxes[j];
-    const double iw = std::max(0.0, std::min<double>(b.x + b.w, c.x + c.w) - std::max(b.x, c.x));
-    const double ih = std::max(0.0, std::min<double>(b.y + b.h, c.y + c.h) - std::max(b.y, c.y));
-    const double inter = iw * ih;
-    const double carea = static_cast<double>(c.w) * c.h;
+    const double inter = box_intersection(b, c);
+    const double carea = box_area(c);
     const double uni = area + carea - inter;
     if (uni > 0.0) max_iou = std::max(max_iou, inter / uni);
     if (inter > 0.7 * carea) ++contains;
@@ -123,27 +137,23 @@ float rescore_score(const float* weight, float bias, const float* f) noexcept {
   return static_cast<float>(1.0 / (1.0 + std::exp(-z)));
 }
 
-int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score) noexcept {
+void sort_by_score(Box* boxes, int n) noexcept {
   for (int i = 1; i < n; ++i) {
     const Box b = boxes[i];
     int j = i;
     for (; j > 0 && boxes[j - 1].score < b.score; --j) boxes[j] = boxes[j - 1];
     boxes[j] = b;
   }
+}
+
+int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score) noexcept {
+  sort_by_score(boxes, n);
   int kept = 0;
   for (int i = 0; i < n && kept < max_keep; ++i) {
     const Box& b = boxes[i];
     if (b.score < min_score) break;  // sorted: the rest are lower
-    const double area = static_cast<double>(b.w) * b.h;
     bool keep = true;
-    for (int k = 0; k < kept && keep; ++k) {
-      const Box& c = boxes[k];
-      const double iw = std::max(0.0, std::min<double>(b.x + b.w, c.x + c.w) - std::max(b.x, c.x));
-      const double ih = std::max(0.0, std::min<double>(b.y + b.h, c.y + c.h) - std::max(b.y, c.y));
-      const double inter = iw * ih;
-      const double uni = area + static_cast<double>(c.w) * c.h - inter;
-      keep = !(uni > 0.0 && inter / uni > iou);
-    }
+    for (int k = 0; k < kept && keep; ++k) keep = !iou_above(b, boxes[k], iou);
     if (keep) boxes[kept++] = b;
   }
   return kept;
@@ -155,16 +165,10 @@ void pool_support(Box* boxes, const std::uint8_t* member, int n, int members, fl
   for (int i = 0; i < n; ++i) {
     bool seen[kMaxVariants + 1] = {};
     const Box& b = boxes[i];
-    const double area = static_cast<double>(b.w) * b.h;
     int k = 0;
     for (int j = 0; j < n; ++j) {
       if (member[j] == member[i] || seen[member[j]]) continue;
-      const Box& c = boxes[j];
-      const double iw = std::max(0.0, std::min<double>(b.x + b.w, c.x + c.w) - std::max(b.x, c.x));
-      const double ih = std::max(0.0, std::min<double>(b.y + b.h, c.y + c.h) - std::max(b.y, c.y));
-      const double inter = iw * ih;
-      const double uni = area + static_cast<double>(c.w) * c.h - inter;
-      if (uni > 0.0 && inter / uni > iou) seen[member[j]] = true, ++k;
+      if (iou_above(b, boxes[j], iou)) seen[member[j]] = true, ++k;
     }
     const double s = std::clamp(static_cast<double>(b.score), 1e-6, 1.0 - 1e-6);
     const double z = std::log(s / (1.0 - s)) + weight * k / static_cast<double>(members - 1);
@@ -275,6 +279,17 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   if (!(std::isfinite(cfg.mae_zoom) && cfg.mae_zoom >= 1.0f && cfg.mae_zoom <= 4.0f)) {
     return range_error("mae_zoom", cfg.mae_zoom, "[1, 4]");
   }
+  if (!in01(cfg.variant_iou)) return range_error("variant_iou", cfg.variant_iou, "[0, 1]");
+  if (!in01(cfg.variant_support_iou)) {
+    return range_error("variant_support_iou", cfg.variant_support_iou, "[0, 1]");
+  }
+  if (!(std::isfinite(cfg.variant_support) && cfg.variant_support >= 0.0f &&
+        cfg.variant_support <= 100.0f)) {
+    return range_error("variant_support", cfg.variant_support, "[0, 100]");
+  }
+  if (cfg.variants.size() > static_cast<std::size_t>(kMaxVariants)) {
+    return range_error("variants (count)", static_cast<double>(cfg.variants.size()), "[0, 32]");
+  }
   if (!std::isfinite(cfg.rescore_bias))
     return range_error("rescore_bias", cfg.rescore_bias, "finite");
   for (int k = 0; k < kRescoreFeatures; ++k) {
@@ -317,17 +332,6 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   l.drop_.assign(2 * mc, 0);
   l.boxes_.assign(2 * mc, Box{});
   if (cfg.rescore) l.features_.assign(kRescoreFeatures, 0.0f);
-  if (!in01(cfg.variant_iou)) return range_error("variant_iou", cfg.variant_iou, "[0, 1]");
-  if (!in01(cfg.variant_support_iou)) {
-    return range_error("variant_support_iou", cfg.variant_support_iou, "[0, 1]");
-  }
-  if (!(std::isfinite(cfg.variant_support) && cfg.variant_support >= 0.0f &&
-        cfg.variant_support <= 100.0f)) {
-    return range_error("variant_support", cfg.variant_support, "[0, 100]");
-  }
-  if (cfg.variants.size() > static_cast<std::size_t>(kMaxVariants)) {
-    return range_error("variants (count)", static_cast<double>(cfg.variants.size()), "[0, 32]");
-  }
   for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
     const LocalizeConfig& vc = cfg.variants[v];
     const std::string at = field("variants[") + std::to_string(v) + "]";
@@ -754,12 +758,7 @@ int Localizer::run_steps(const float* mae_out, const float* mae_in, int frame_w,
       boxes_[kept++].score = cands_[i].score;
     }
     nb = kept;
-    for (int i = 1; i < nb; ++i) {
-      const Box b = boxes_[i];
-      int j = i;
-      for (; j > 0 && boxes_[j - 1].score < b.score; --j) boxes_[j] = boxes_[j - 1];
-      boxes_[j] = b;
-    }
+    localize_detail::sort_by_score(boxes_.data(), nb);
   }
   return nb;
 }

@@ -261,7 +261,7 @@ Json to_json(const LocalizeConfig& c) {
     Json diff = Json::object();
     for (auto it = vj.begin(); it != vj.end(); ++it) {
       if (it.key().rfind("variant", 0) == 0) continue;  // the pool's own fields
-      if (!j.contains(it.key()) || j[it.key()] != it.value()) diff[it.key()] = it.value();
+      if (j.at(it.key()) != it.value()) diff[it.key()] = it.value();
     }
     vs.push_back(diff);
   }

@@ -184,11 +184,14 @@ LogisticFit fit_subset(const RescoreData& d, const std::vector<char>& in_subset,
 }
 
 // A configuration's boxes with learned scores: `cv` scored by the fit on the other half of the
-// images (for cross-validation), `all` by `fit_all`, the fit on every image.
+// images (for cross-validation); `fit_all` is the fit on every image (for the written file).
 struct ScoredBoxes {
   const RescoreData* data = nullptr;
   std::vector<float> cv;
   LogisticFit fit_all;
+  // Per image: the box indices in the order the Localizer emits them with the cv scores (stable
+  // by score), at most 100 (its max_detections in the tuner).
+  std::vector<std::vector<std::size_t>> emitted;
 };
 
 ScoredBoxes score_boxes(const RescoreData& d, const std::vector<char> fold[2], double l2) {
@@ -206,31 +209,25 @@ ScoredBoxes score_boxes(const RescoreData& d, const std::vector<char> fold[2], d
     }
   }
   sb.fit_all = fit_subset(d, std::vector<char>(fold[0].size(), 1), l2);
+  constexpr std::size_t kCap = 100;
+  sb.emitted.resize(fold[0].size());
+  for (std::size_t i = 0; i < d.dets.size(); ++i) sb.emitted[d.image[i]].push_back(i);
+  for (auto& v : sb.emitted) {
+    std::stable_sort(v.begin(), v.end(),
+                     [&](std::size_t a, std::size_t b) { return sb.cv[a] > sb.cv[b]; });
+    if (v.size() > kCap) v.resize(kCap);
+  }
   return sb;
 }
 
 // Step 12 as the Localizer runs it, on the cross-validation scores of `members` (the first is
-// the configuration itself): per image, each member's boxes by score (stable), at most 100 of
-// them, pooled in member order and deduplicated by localize_detail::pool_nms. Returns the mean
-// over the two halves of the pooled boxes' AP + AP50.
+// the configuration itself): per image, each member's emitted boxes, pooled in member order, the
+// agreement term of pool_cfg applied and deduplicated by localize_detail::pool_nms. Returns the
+// mean over the two halves of the pooled boxes' AP + AP50.
 double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members,
                            const LocalizeConfig& pool_cfg, const std::vector<char> fold[2],
                            const std::vector<Cached>& cache, const component::CocoGroundTruth& gt) {
-  const float iou = pool_cfg.variant_iou;
   constexpr int kCap = 100;
-  // Box indices per member and image, in the order the member's Localizer emits them.
-  std::vector<std::vector<std::vector<std::size_t>>> per(members.size());
-  for (std::size_t m = 0; m < members.size(); ++m) {
-    per[m].resize(cache.size());
-    const RescoreData& d = *members[m]->data;
-    for (std::size_t i = 0; i < d.dets.size(); ++i) per[m][d.image[i]].push_back(i);
-    for (auto& v : per[m]) {
-      std::stable_sort(v.begin(), v.end(), [&](std::size_t a, std::size_t b) {
-        return members[m]->cv[a] > members[m]->cv[b];
-      });
-      if (v.size() > kCap) v.resize(kCap);
-    }
-  }
   double objective = 0.0;
   std::vector<component::Box> pool;
   std::vector<std::uint8_t> member;
@@ -244,7 +241,7 @@ double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members,
       member.clear();
       for (std::size_t m = 0; m < members.size(); ++m) {
         const RescoreData& d = *members[m]->data;
-        for (std::size_t i : per[m][k]) {
+        for (std::size_t i : members[m]->emitted[k]) {
           const auto& bb = d.dets[i].bbox;
           component::Box b;
           b.x = static_cast<float>(bb[0]), b.y = static_cast<float>(bb[1]);
@@ -261,7 +258,7 @@ double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members,
             pool_cfg.variant_support);
       }
       const int n = component::localize_detail::pool_nms(pool.data(), static_cast<int>(pool.size()),
-                                                         iou, kCap, 0.0f);
+                                                         pool_cfg.variant_iou, kCap, 0.0f);
       for (int i = 0; i < n; ++i) {
         CocoDetection det;
         det.image_id = cache[k].id;
@@ -503,6 +500,7 @@ int localize_main(int argc, char** argv) {
     for (std::size_t k = 0; k < cache.size(); ++k)
       fold[h][k] = (k % 2) == static_cast<std::size_t>(h);
   }
+  RescoreData base_data;  // step 3's boxes of the tuned configuration, reused by step 4
   if (rescore) {
     // Mean over the two halves of AP + AP50: step-9 scores (before) and learned (after).
     auto cross_validate = [&](const RescoreData& d, double* before, double* after) {
@@ -513,7 +511,8 @@ int localize_main(int argc, char** argv) {
         *after += subset_score(d, fold[h], cache, *gt, &f).objective / 2;
       }
     };
-    const RescoreData d = collect_rescore_data(best, s, cache, *gt);
+    base_data = collect_rescore_data(best, s, cache, *gt);
+    const RescoreData& d = base_data;
     double before = 0.0, after = 0.0;
     cross_validate(d, &before, &after);
     const std::vector<char> all(cache.size(), 1);
@@ -606,12 +605,11 @@ int localize_main(int argc, char** argv) {
         }
       }
     }
-    std::vector<RescoreData> data;
-    data.reserve(cands.size() + 1);
+    std::vector<RescoreData> data;  // the candidates' (scored[c + 1] points into data[c])
+    data.reserve(cands.size());
     std::vector<ScoredBoxes> scored;
     scored.reserve(cands.size() + 1);
-    data.push_back(collect_rescore_data(best, s, cache, *gt));
-    scored.push_back(score_boxes(data.back(), fold, rescore_l2));
+    scored.push_back(score_boxes(base_data, fold, rescore_l2));
     for (const Candidate& c : cands) {
       data.push_back(collect_rescore_data(c.cfg, s, cache, *gt));
       scored.push_back(score_boxes(data.back(), fold, rescore_l2));
@@ -620,6 +618,12 @@ int localize_main(int argc, char** argv) {
     const double alone = pooled_cv_objective(members, best, fold, cache, *gt);
     double current = alone;
     std::vector<std::size_t> chosen;
+    // The pool's own fields (variant_iou, the agreement term): a trial of them replaces best
+    // when it raises the pooled objective.
+    auto adopt_if_better = [&](const LocalizeConfig& trial) {
+      const double obj = pooled_cv_objective(members, trial, fold, cache, *gt);
+      if (obj > current + 1e-9) best = trial, current = obj;
+    };
     std::fprintf(stderr, "%s: variants: %zu candidates, pooled 2-fold AP + AP50 %.4f alone\n", tag,
                  cands.size(), alone);
     while (static_cast<int>(chosen.size()) < max_variants) {
@@ -641,8 +645,7 @@ int localize_main(int argc, char** argv) {
       for (double iou : {0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75}) {
         LocalizeConfig trial = best;
         trial.variant_iou = float(iou);
-        const double obj = pooled_cv_objective(members, trial, fold, cache, *gt);
-        if (obj > current + 1e-9) best.variant_iou = float(iou), current = obj;
+        adopt_if_better(trial);
       }
       std::fprintf(stderr,
                    "%s: variants: + %-40s -> pooled 2-fold AP + AP50 %.4f (variant_iou %g)\n", tag,
@@ -655,11 +658,7 @@ int localize_main(int argc, char** argv) {
         for (double sw : {0.5, 1.0, 2.0, 3.0, 4.0}) {
           LocalizeConfig trial = best;
           trial.variant_support = float(sw), trial.variant_support_iou = float(si);
-          const double obj = pooled_cv_objective(members, trial, fold, cache, *gt);
-          if (obj > current + 1e-9) {
-            best.variant_support = float(sw), best.variant_support_iou = float(si);
-            current = obj;
-          }
+          adopt_if_better(trial);
         }
       }
       std::fprintf(stderr,

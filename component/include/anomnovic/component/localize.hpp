@@ -265,7 +265,9 @@ void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame
                       float* f) noexcept;
 // sigmoid(bias + w . f) in double, as float.
 float rescore_score(const float* weight, float bias, const float* f) noexcept;
-// Step 12's dedupe, in place: stable sort of boxes[0, n) by score descending (insertion sort),
+// Stable sort of boxes[0, n) by score descending (insertion sort: no allocation; steps 11, 12).
+void sort_by_score(Box* boxes, int n) noexcept;
+// Step 12's dedupe, in place: stable sort of boxes[0, n) by score descending (sort_by_score),
 // then greedy NMS (a box whose IoU with a kept box is > iou is dropped), keeping at most
 // max_keep boxes with score >= min_score at the front. Returns their count.
 int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score) noexcept;
