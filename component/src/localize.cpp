@@ -129,12 +129,65 @@ void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame
   f[13] = b.source == BoxSource::kRecon ? 1.0f : 0.0f;
   f[14] = b.source == BoxSource::kMerged ? 1.0f : 0.0f;
   f[15] = b.fill;
+  f[16] = b.anomaly_in;
+  f[17] = b.anomaly_ring;
+  f[18] = b.recon_in;
+  f[19] = b.recon_ring;
+  f[20] = b.table_ring;
 }
 
 float rescore_score(const float* weight, float bias, const float* f) noexcept {
   double z = bias;
   for (int k = 0; k < kRescoreFeatures; ++k) z += static_cast<double>(weight[k]) * f[k];
   return static_cast<float>(1.0 / (1.0 + std::exp(-z)));
+}
+
+void summed_area(const float* in, int size, double* out) noexcept {
+  const std::size_t row = static_cast<std::size_t>(size) + 1;
+  std::fill_n(out, row, 0.0);
+  for (int y = 0; y < size; ++y) {
+    double* o = out + (static_cast<std::size_t>(y) + 1) * row;
+    const double* above = o - row;
+    const float* r = in + static_cast<std::size_t>(y) * size;
+    double run = 0.0;
+    o[0] = 0.0;
+    for (int x = 0; x < size; ++x) {
+      run += r[x];
+      o[x + 1] = above[x + 1] + run;
+    }
+  }
+}
+
+namespace {
+double rect_sum(const double* sat, int size, int x0, int y0, int x1, int y1) noexcept {
+  const std::size_t row = static_cast<std::size_t>(size) + 1;
+  return sat[static_cast<std::size_t>(y1) * row + x1] -
+         sat[static_cast<std::size_t>(y0) * row + x1] -
+         sat[static_cast<std::size_t>(y1) * row + x0] +
+         sat[static_cast<std::size_t>(y0) * row + x0];
+}
+}  // namespace
+
+void box_context(const double* sat, std::size_t stride, int size, int x0, int y0, int x1, int y1,
+                 float inv_scale, Box* box) noexcept {
+  const int gx = std::max(1, static_cast<int>(std::lround((x1 - x0) / 4.0)));
+  const int gy = std::max(1, static_cast<int>(std::lround((y1 - y0) / 4.0)));
+  const int X0 = std::max(0, x0 - gx), Y0 = std::max(0, y0 - gy);
+  const int X1 = std::min(size, x1 + gx), Y1 = std::min(size, y1 + gy);
+  const double in_area = static_cast<double>(x1 - x0) * (y1 - y0);
+  const double ring_area = static_cast<double>(X1 - X0) * (Y1 - Y0) - in_area;
+  double in[3], ring[3];
+  for (int m = 0; m < 3; ++m) {
+    const double* t = sat + m * stride;
+    const double si = rect_sum(t, size, x0, y0, x1, y1);
+    in[m] = in_area > 0.0 ? si / in_area : 0.0;
+    ring[m] = ring_area > 0.0 ? (rect_sum(t, size, X0, Y0, X1, Y1) - si) / ring_area : in[m];
+  }
+  box->anomaly_in = static_cast<float>(in[0]);
+  box->anomaly_ring = static_cast<float>(ring[0]);
+  box->recon_in = static_cast<float>(in[1] * inv_scale);
+  box->recon_ring = static_cast<float>(ring[1] * inv_scale);
+  box->table_ring = static_cast<float>(ring[2]);
 }
 
 void sort_by_score(Box* boxes, int n) noexcept {
@@ -354,9 +407,21 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
     }
     l.variants_.push_back(std::move(*member));
   }
+  l.anom_sig_.assign(n, 0.0f);
+  l.recon_l1_.assign(n, 0.0f);
+  l.sat_.assign(3 * l.sat_stride(), 0.0);
+  for (Localizer& v : l.variants_) {
+    const float* vw = v.cfg_.recon_channel_weight;
+    if (std::equal(vw, vw + 3, cfg.recon_channel_weight)) {
+      // Reads this configuration's error, sigmoid and tables (run_steps' sharing).
+      std::vector<float>().swap(v.anom_sig_);
+      std::vector<float>().swap(v.recon_l1_);
+      std::vector<double>().swap(v.sat_);
+    } else {
+      std::vector<float>().swap(v.anom_sig_);  // the sigmoid is always shared
+    }
+  }
   if (!cfg.variants.empty()) {
-    l.anom_sig_.assign(n, 0.0f);
-    l.recon_l1_.assign(n, 0.0f);
     l.pooled_.assign((1 + cfg.variants.size()) * static_cast<std::size_t>(max_detections), Box{});
     l.pooled_member_.assign(l.pooled_.size(), 0);
   }
@@ -592,7 +657,6 @@ int Localizer::run_steps(const float* mae_out, const float* mae_in, int frame_w,
   const float* w = cfg_.recon_channel_weight;
   const bool share_error =
       shared != nullptr && std::equal(w, w + 3, shared->cfg_.recon_channel_weight);
-  const bool keep = !anom_sig_.empty();  // this configuration has variants: keep for them
 
   // 1-2: table probability, circular mean filter, threshold.
   const float* filt = table_filt_.data();
@@ -608,30 +672,32 @@ int Localizer::run_steps(const float* mae_out, const float* mae_in, int frame_w,
 
   // 3-4: masked anomaly probability and reconstruction error score.
   const float inv_sr = 1.0f / cfg_.recon_scale;
+  // The anomaly sigmoid and the error are computed on every pixel: the box context (step 10)
+  // reads them off the table too.
+  const float* sig = shared != nullptr ? shared->anom_sig_.data() : anom_sig_.data();
+  const float* err = share_error ? shared->recon_l1_.data() : recon_l1_.data();
   for (std::size_t i = 0; i < n; ++i) {
     const bool t = table_mask_[i] != 0;
-    float pa = 0.0f;
-    if (shared != nullptr) {
-      pa = t ? shared->anom_sig_[i] : 0.0f;
-    } else if (keep) {
-      anom_sig_[i] = 1.0f / (1.0f + std::exp(-anom_logit[i]));
-      pa = t ? anom_sig_[i] : 0.0f;
-    } else if (t) {
-      pa = 1.0f / (1.0f + std::exp(-anom_logit[i]));
-    }
+    if (shared == nullptr) anom_sig_[i] = 1.0f / (1.0f + std::exp(-anom_logit[i]));
+    const float pa = t ? sig[i] : 0.0f;
     anom_prob_[i] = pa;
     anom_mask_[i] = pa > cfg_.anomaly_threshold;
-    float l1 = 0.0f;
-    if (share_error) {
-      l1 = shared->recon_l1_[i];
-    } else if (t || keep) {
-      l1 = w[0] * std::fabs(rec[i] - mae_in[i]) + w[1] * std::fabs(rec[n + i] - mae_in[n + i]) +
-           w[2] * std::fabs(rec[2 * n + i] - mae_in[2 * n + i]);
-      if (keep) recon_l1_[i] = l1;
+    if (!share_error) {
+      recon_l1_[i] = w[0] * std::fabs(rec[i] - mae_in[i]) +
+                     w[1] * std::fabs(rec[n + i] - mae_in[n + i]) +
+                     w[2] * std::fabs(rec[2 * n + i] - mae_in[2 * n + i]);
     }
-    const float sr = t ? std::min(l1 * inv_sr, 1.0f) : 0.0f;
+    const float sr = t ? std::min(err[i] * inv_sr, 1.0f) : 0.0f;
     recon_score_[i] = sr;
     recon_mask_[i] = sr > cfg_.recon_threshold;
+  }
+  // Summed-area tables for the box context (shared when the error is).
+  const double* sat = share_error ? shared->sat_.data() : sat_.data();
+  if (!share_error) {
+    const float* tp = share_filter ? shared->table_prob_.data() : table_prob_.data();
+    localize_detail::summed_area(sig, s, sat_.data());
+    localize_detail::summed_area(recon_l1_.data(), s, sat_.data() + sat_stride());
+    localize_detail::summed_area(tp, s, sat_.data() + 2 * sat_stride());
   }
 
   // 5-6: components and their lower-half scores.
@@ -738,6 +804,7 @@ int Localizer::run_steps(const float* mae_out, const float* mae_in, int frame_w,
     b.source = c.merged ? BoxSource::kMerged : (c.type == 0 ? BoxSource::kMask : BoxSource::kRecon);
     b.fill =
         static_cast<float>(k.area) / static_cast<float>(std::max(1, (k.x1 - k.x0) * (k.y1 - k.y0)));
+    localize_detail::box_context(sat, sat_stride(), s, k.x0, k.y0, k.x1, k.y1, inv_sr, &b);
   }
 
   // 11: learned score over the features of all survivors, then a stable re-sort (insertion

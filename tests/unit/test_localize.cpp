@@ -181,6 +181,15 @@ TEST(LocalizeScore, RescoreFeaturesOfKnownBoxes) {
   EXPECT_FLOAT_EQ(f[13], 0.0f);   // kMask
   EXPECT_FLOAT_EQ(f[14], 0.0f);
   EXPECT_FLOAT_EQ(f[15], 0.75f);  // fill
+  Box ctx = boxes[0];
+  ctx.anomaly_in = 0.5f, ctx.anomaly_ring = 0.25f, ctx.recon_in = 2.0f, ctx.recon_ring = 0.125f;
+  ctx.table_ring = 0.75f;
+  ld::rescore_features(&ctx, 1, 0, 200.0f, 100.0f, f);
+  EXPECT_FLOAT_EQ(f[16], 0.5f);
+  EXPECT_FLOAT_EQ(f[17], 0.25f);
+  EXPECT_FLOAT_EQ(f[18], 2.0f);
+  EXPECT_FLOAT_EQ(f[19], 0.125f);
+  EXPECT_FLOAT_EQ(f[20], 0.75f);
   ld::rescore_features(boxes, 3, 1, 200.0f, 100.0f, f);
   EXPECT_FLOAT_EQ(f[6], 0.1f);
   EXPECT_FLOAT_EQ(f[9], 0.0f);
@@ -769,6 +778,96 @@ TEST(Localize, BoxFillIsComponentOverBoxPixels) {
   EXPECT_FLOAT_EQ(d.x, 140.0f);
   EXPECT_FLOAT_EQ(d.fill, 113.0f / 169.0f);
   EXPECT_FLOAT_EQ(r.fill, 1.0f);
+}
+
+TEST(LocalizeScore, SummedAreaTableAndBoxContext) {
+  // A 6 x 6 map of known values: sums over rectangles read off the table.
+  constexpr int kS = 6;
+  float v[3][kS * kS];
+  for (int y = 0; y < kS; ++y) {
+    for (int x = 0; x < kS; ++x) {
+      const bool inside = x >= 2 && x < 4 && y >= 2 && y < 4;
+      v[0][y * kS + x] = static_cast<float>(x + 10 * y);
+      v[1][y * kS + x] = inside ? 4.0f : 1.0f;
+      v[2][y * kS + x] = x < 3 ? 1.0f : 0.0f;
+    }
+  }
+  const std::size_t stride = (kS + 1) * (kS + 1);
+  std::vector<double> sat(3 * stride, -1.0);
+  for (int m = 0; m < 3; ++m) ld::summed_area(v[m], kS, sat.data() + m * stride);
+  EXPECT_EQ(sat[0], 0.0);
+  EXPECT_EQ(sat[kS], 0.0);                              // first row
+  EXPECT_EQ(sat[1 * (kS + 1) + 2], 0.0 + 1.0);          // row 0, columns 0-1
+  EXPECT_EQ(sat[2 * (kS + 1) + 2], 0 + 1 + 10 + 11.0);  // rows 0-1, columns 0-1
+  double total = 0.0;
+  for (float x : v[0]) total += x;
+  EXPECT_EQ(sat[stride - 1], total);
+  // The 2 x 2 box [2, 4) x [2, 4): grown by 1 on each side (max(1, round(2 / 4))) to [1, 5)^2.
+  Box b;
+  ld::box_context(sat.data(), stride, kS, 2, 2, 4, 4, 0.5f, &b);
+  EXPECT_FLOAT_EQ(b.anomaly_in, (22 + 23 + 32 + 33) / 4.0f);
+  double ring0 = 0.0;
+  for (int y = 1; y < 5; ++y)
+    for (int x = 1; x < 5; ++x)
+      if (!(x >= 2 && x < 4 && y >= 2 && y < 4)) ring0 += x + 10 * y;
+  EXPECT_FLOAT_EQ(b.anomaly_ring, static_cast<float>(ring0 / 12.0));
+  EXPECT_FLOAT_EQ(b.recon_in, 4.0f * 0.5f);  // times inv_scale
+  EXPECT_FLOAT_EQ(b.recon_ring, 1.0f * 0.5f);
+  EXPECT_FLOAT_EQ(b.table_ring, 6.0f / 12.0f);  // columns 1, 2 of the ring: 2 + 2 + 2 pixels
+  // Clipped at the map: the box [0, 4) x [0, 6) grows to [0, 5) x [0, 6) (rows: round(6 / 4) = 2,
+  // clipped) -> the ring is column 4 only.
+  ld::box_context(sat.data(), stride, kS, 0, 0, 4, 6, 1.0f, &b);
+  double col4 = 0.0;
+  for (int y = 0; y < kS; ++y) col4 += 4 + 10 * y;
+  EXPECT_FLOAT_EQ(b.anomaly_ring, static_cast<float>(col4 / 6.0));
+  EXPECT_FLOAT_EQ(b.table_ring, 0.0f);
+  // The whole map: no ring, the inside stands in.
+  ld::box_context(sat.data(), stride, kS, 0, 0, kS, kS, 1.0f, &b);
+  EXPECT_FLOAT_EQ(b.anomaly_ring, b.anomaly_in);
+  EXPECT_FLOAT_EQ(b.anomaly_in, static_cast<float>(total / 36.0));
+}
+
+TEST(Localize, BoxContextReadsTheMapsAroundTheBox) {
+  // An anomalous 8 x 8 square with reconstruction error inside and a weaker anomaly beside it
+  // (not table for x >= 40): the context fields are the maps' means over the box and its ring.
+  Maps m(64);
+  m.anomaly(10, 10, 18, 18);
+  m.anomaly(18, 10, 20, 18, 0.0f);  // P 0.5 in the ring's right 2 columns (below threshold)
+  m.recon(10, 10, 18, 18, 0.5f);
+  m.fill(3, 40, 0, 64, 64, -10.0f);
+  LocalizeConfig cfg = small_config();
+  cfg.recon_scale = 0.25f;
+  cfg.recon_threshold = 0.9f;
+  Box boxes[16];
+  Localizer l = make(cfg, 64);
+  ASSERT_GE(l.run(m.out.data(), m.in.data(), 64, 64, boxes), 1);
+  const Box& b = boxes[0];
+  ASSERT_FLOAT_EQ(b.x, 10.0f);
+  ASSERT_FLOAT_EQ(b.w, 8.0f);
+  constexpr float kSigM10 = 1.0f - kSig10;
+  EXPECT_NEAR(b.anomaly_in, kSig10, 1e-6);
+  // The ring of [10, 18)^2 grown by 2: [8, 20)^2 minus the box, 144 - 64 = 80 pixels, 16 of them
+  // at P 0.5.
+  EXPECT_NEAR(b.anomaly_ring, (16 * 0.5 + 64 * kSigM10) / 80.0, 1e-6);
+  EXPECT_NEAR(b.recon_in, 0.5 / 0.25, 1e-5);  // error over recon_scale, not clipped at 1
+  EXPECT_NEAR(b.recon_ring, 0.0, 1e-6);
+  EXPECT_NEAR(b.table_ring, kSig10, 1e-6);
+  // A variant reads its configuration's tables: the pooled box carries the same fields.
+  LocalizeConfig pooled_cfg = cfg;
+  LocalizeConfig strict = cfg;
+  strict.anomaly_threshold = 0.9f;
+  pooled_cfg.variants.push_back(strict);
+  pooled_cfg.variant_iou = 1.0f;
+  Localizer lp = make(pooled_cfg, 64);
+  Box pooled[16];
+  const int np = lp.run(m.out.data(), m.in.data(), 64, 64, pooled);
+  ASSERT_GE(np, 2);
+  for (int i = 0; i < np; ++i) {
+    if (pooled[i].x != b.x || pooled[i].w != b.w) continue;
+    EXPECT_EQ(pooled[i].anomaly_ring, b.anomaly_ring);
+    EXPECT_EQ(pooled[i].recon_in, b.recon_in);
+    EXPECT_EQ(pooled[i].table_ring, b.table_ring);
+  }
 }
 
 TEST(Localize, ConfigErrorsNameTheField) {

@@ -39,7 +39,8 @@
 //     max_detections (cut after step 11).
 // 11. Optional (rescore): every box surviving 9 gets score'' = sigmoid(rescore_bias + sum_k
 //     rescore_weight[k] * f_k) over the box features of rescore_features() (its step-9 score,
-//     size, shape, rank, source, fill and overlaps with the other boxes of the frame), a logistic
+//     size, shape, rank, source, fill, the maps inside and around it, and overlaps with the other
+//     boxes of the frame), a logistic
 //     model that `anomnovic-train localize` fits on a validation set; boxes are re-sorted by
 //     score'' (stable) before the max_detections cut; boxes with score'' < min_score are dropped.
 // 12. Optional (variants): every variant configuration runs steps 1-11 on the same maps (each with
@@ -72,6 +73,16 @@ struct Box {
   float score = 0.0f;
   BoxSource source = BoxSource::kMask;
   float fill = 0.0f;  // the component's pixels / its box's pixels (map pixels), in (0, 1]
+  // The maps around the box (step 10, for step 11's features), over its map pixels ("in") and
+  // over the ring of the box grown by a quarter of its width / height on each side (at least one
+  // pixel, clipped to the map; the box itself when the ring is empty): the mean anomaly
+  // probability (sigmoid of the logit, not table-masked), the mean weighted reconstruction error
+  // over recon_scale (not clipped) and, on the ring, the mean table probability (unfiltered).
+  float anomaly_in = 0.0f;
+  float anomaly_ring = 0.0f;
+  float recon_in = 0.0f;
+  float recon_ring = 0.0f;
+  float table_ring = 0.0f;
 };
 
 enum class FilterBorder : std::uint8_t {
@@ -81,9 +92,10 @@ enum class FilterBorder : std::uint8_t {
 
 // Step 11's box features, in this order (rescore_features() computes them; the JSON names them).
 inline constexpr const char* kRescoreFeatureNames[] = {
-    "score",    "score_sq", "log_area",  "log_area_sq", "log_aspect", "abs_log_aspect",
-    "rank",     "count",    "max_iou",   "contains",    "contained",  "center_y",
-    "center_x", "is_recon", "is_merged", "fill"};
+    "score",    "score_sq",   "log_area",  "log_area_sq", "log_aspect", "abs_log_aspect",
+    "rank",     "count",      "max_iou",   "contains",    "contained",  "center_y",
+    "center_x", "is_recon",   "is_merged", "fill",        "anomaly_in", "anomaly_ring",
+    "recon_in", "recon_ring", "table_ring"};
 inline constexpr int kRescoreFeatures =
     static_cast<int>(sizeof(kRescoreFeatureNames) / sizeof(kRescoreFeatureNames[0]));
 
@@ -198,6 +210,9 @@ class Localizer {
     bool merged;
   };
   Localizer() = default;
+  std::size_t sat_stride() const noexcept {
+    return static_cast<std::size_t>(size_ + 1) * static_cast<std::size_t>(size_ + 1);
+  }
   // Steps 1-11 into boxes_; returns the box count before the max_detections cut. A variant gets
   // its configuration's Localizer (which ran this frame first) as `shared`.
   int run_steps(const float* mae_out, const float* mae_in, int frame_w, int frame_h,
@@ -232,11 +247,15 @@ class Localizer {
   std::vector<float> best_iou_[2];
   std::vector<Cand> cands_;
   std::vector<std::uint8_t> drop_;
-  std::vector<Box> boxes_;                   // step 10: every surviving box in frame pixels
-  std::vector<float> features_;              // step 11: kRescoreFeatures per box
-  std::vector<Localizer> variants_;          // step 12
-  std::vector<float> anom_sig_;              // with variants: sigmoid(anomaly logit) on every pixel
-  std::vector<float> recon_l1_;              // with variants: sum_c w_c |Î_c - I_c| on every pixel
+  std::vector<Box> boxes_;           // step 10: every surviving box in frame pixels
+  std::vector<float> features_;      // step 11: kRescoreFeatures per box
+  std::vector<Localizer> variants_;  // step 12
+  std::vector<float> anom_sig_;      // sigmoid(anomaly logit) on every pixel
+  std::vector<float> recon_l1_;      // sum_c w_c |Î_c - I_c| on every pixel
+  // Summed-area tables ((S + 1)^2 each) of anom_sig_, recon_l1_ and the table probability, for
+  // the Box context fields; a variant with its configuration's channel
+  // weights reads its configuration's (empty here).
+  std::vector<double> sat_;
   std::vector<Box> pooled_;                  // step 12: (1 + variants) * max_detections boxes
   std::vector<std::uint8_t> pooled_member_;  // step 12: which member each pooled box came from
 };
@@ -260,11 +279,22 @@ float box_intersect_over_min(const Component& a, const Component& b) noexcept;
 // box area / frame area + 1e-6, ln(max(w, 1) / max(h, 1)), its absolute value, rank / 10, n / 10,
 // the highest box IoU with another box, the number of other boxes with > 70 % of their area inside
 // this one, the number that hold > 70 % of this one, centre y / frame_h, centre x / frame_w,
-// 1 if its source is kRecon, 1 if kMerged, and its fill.
+// 1 if its source is kRecon, 1 if kMerged, its fill, and its anomaly_in, anomaly_ring, recon_in,
+// recon_ring and table_ring.
 void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame_h,
                       float* f) noexcept;
 // sigmoid(bias + w . f) in double, as float.
 float rescore_score(const float* weight, float bias, const float* f) noexcept;
+// Summed-area table of in [S][S] into out [(S + 1)][(S + 1)]: out[y][x] = the sum of in over
+// rows < y and columns < x (double).
+void summed_area(const float* in, int size, double* out) noexcept;
+// Step 10's context fields of box (map pixels [x0, x1) x [y0, y1), non-empty, inside the map) from
+// three summed-area tables of summed_area() at sat + k stride (k = 0 anomaly probability, 1
+// reconstruction error, 2 table probability): the means inside and over the ring of the box grown
+// by max(1, round(w / 4)) columns and max(1, round(h / 4)) rows on each side, clipped to the map
+// (the inside when the ring is empty); the error means times inv_scale.
+void box_context(const double* sat, std::size_t stride, int size, int x0, int y0, int x1, int y1,
+                 float inv_scale, Box* box) noexcept;
 // Stable sort of boxes[0, n) by score descending (insertion sort: no allocation; steps 11, 12).
 void sort_by_score(Box* boxes, int n) noexcept;
 // Step 12's dedupe, in place: stable sort of boxes[0, n) by score descending (sort_by_score),
