@@ -199,9 +199,30 @@ void sort_by_score(Box* boxes, int n) noexcept {
   }
 }
 
-int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score) noexcept {
+int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score, float soft) noexcept {
   sort_by_score(boxes, n);
   int kept = 0;
+  if (soft > 0.0f) {
+    for (; kept < n && kept < max_keep; ++kept) {
+      int best = kept;
+      for (int j = kept + 1; j < n; ++j)
+        if (boxes[j].score > boxes[best].score) best = j;
+      if (boxes[best].score < min_score) break;
+      const Box b = boxes[best];
+      for (int j = best; j > kept; --j) boxes[j] = boxes[j - 1];  // the rest keep their order
+      boxes[kept] = b;
+      const double ab = box_area(b);
+      for (int j = kept + 1; j < n; ++j) {
+        const double inter = box_intersection(b, boxes[j]);
+        const double uni = ab + box_area(boxes[j]) - inter;
+        const double v = uni > 0.0 ? inter / uni : 0.0;
+        if (v > iou) {
+          boxes[j].score = static_cast<float>(boxes[j].score * std::pow(1.0 - v, soft));
+        }
+      }
+    }
+    return kept;
+  }
   for (int i = 0; i < n && kept < max_keep; ++i) {
     const Box& b = boxes[i];
     if (b.score < min_score) break;  // sorted: the rest are lower
@@ -335,6 +356,9 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   if (!in01(cfg.variant_iou)) return range_error("variant_iou", cfg.variant_iou, "[0, 1]");
   if (!in01(cfg.variant_support_iou)) {
     return range_error("variant_support_iou", cfg.variant_support_iou, "[0, 1]");
+  }
+  if (!(std::isfinite(cfg.variant_soft) && cfg.variant_soft >= 0.0f && cfg.variant_soft <= 16.0f)) {
+    return range_error("variant_soft", cfg.variant_soft, "[0, 16]");
   }
   if (!(std::isfinite(cfg.variant_support) && cfg.variant_support >= 0.0f &&
         cfg.variant_support <= 100.0f)) {
@@ -635,8 +659,8 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
                                   static_cast<int>(variants_.size()) + 1, cfg_.variant_support_iou,
                                   cfg_.variant_support);
   }
-  const int count =
-      localize_detail::pool_nms(pooled_.data(), n, cfg_.variant_iou, max_det_, cfg_.min_score);
+  const int count = localize_detail::pool_nms(pooled_.data(), n, cfg_.variant_iou, max_det_,
+                                              cfg_.min_score, cfg_.variant_soft);
   std::copy_n(pooled_.data(), count, out);
   return count;
 }

@@ -118,6 +118,8 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
       if (!num(c.mae_zoom)) return bad("a number");
     } else if (k == "variant_iou") {
       if (!num(c.variant_iou)) return bad("a number");
+    } else if (k == "variant_soft") {
+      if (!num(c.variant_soft)) return bad("a number");
     } else if (k == "variant_support") {
       if (!num(c.variant_support)) return bad("a number");
     } else if (k == "variant_support_iou") {
@@ -252,6 +254,7 @@ Json to_json(const LocalizeConfig& c) {
     j["rescore"] = false;
   }
   j["variant_iou"] = shortest(c.variant_iou);
+  j["variant_soft"] = shortest(c.variant_soft);
   j["variant_support"] = shortest(c.variant_support);
   j["variant_support_iou"] = shortest(c.variant_support_iou);
   // Each variant as the fields in which it differs from this configuration.

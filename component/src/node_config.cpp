@@ -293,6 +293,7 @@ runtime::Expected<NodeConfig> parse_node_config(const std::string& yaml_text,
       r.fail("rescore", "true needs the weights of a tuned localize.json (it has none)");
     }
     r.get_float("variant_iou", &l.variant_iou);
+    r.get_float("variant_soft", &l.variant_soft);
     r.get_float("variant_support", &l.variant_support);
     r.get_float("variant_support_iou", &l.variant_support_iou);
     // Like rescore: only off here (variants come from the model's localize.json).

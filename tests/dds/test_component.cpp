@@ -609,6 +609,10 @@ TEST(NodeConfigYaml, ModelVariantsCanBeTurnedOff) {
       component::parse_node_config("model: {mae: m}\nlocalize: {variant_iou: 0.6}\n", origin);
   ASSERT_TRUE(iou) << iou.error().message;
   EXPECT_FLOAT_EQ(iou->pipeline.localize.variant_iou, 0.6f);
+  auto soft =
+      component::parse_node_config("model: {mae: m}\nlocalize: {variant_soft: 2}\n", origin);
+  ASSERT_TRUE(soft) << soft.error().message;
+  EXPECT_FLOAT_EQ(soft->pipeline.localize.variant_soft, 2.0f);
   EXPECT_EQ(iou->pipeline.localize.variants.size(), 2u);
   auto off = component::parse_node_config("model: {mae: m}\nlocalize: {variants: false}\n", origin);
   ASSERT_TRUE(off) << off.error().message;
@@ -660,6 +664,7 @@ TEST(NodeConfigYaml, EveryBadFieldIsNamed) {
       {"model: {mae: m}\nlocalize: {variants: true}\n",
        "localize.variants: true needs the variants of a tuned localize.json"},
       {"model: {mae: m}\nlocalize: {variant_iou: 2}\n", "variant_iou"},
+      {"model: {mae: m}\nlocalize: {variant_soft: -1}\n", "variant_soft"},
       {"model: {mae: m}\nlocalize: {recon_channel_weight: [1, 2]}\n",
        "localize.recon_channel_weight"},
       {"model: {mae: m}\nhealth: {stale_after_s: 0}\n", "health.stale_after_s"},

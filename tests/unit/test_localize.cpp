@@ -677,6 +677,54 @@ TEST(LocalizeScore, PoolNmsSortsStablyDedupesAndCuts) {
   EXPECT_EQ(ld::pool_nms(dup, 0, 0.5f, 10, 0.0f), 0);
 }
 
+TEST(LocalizeScore, PoolSoftNmsDecaysOverlapsInsteadOfDroppingThem) {
+  auto box = [](float x, float y, float w, float h, float score) {
+    Box b;
+    b.x = x, b.y = y, b.w = w, b.h = h, b.score = score;
+    return b;
+  };
+  // b overlaps a with IoU 0.8 (10 x 8 inside 10 x 10); d, a 10 x 10 box dy px below a, with IoU
+  // 0.3 (intersection I = 10 (10 - dy) = 0.3 (200 - I), I = 60 / 1.3) and b with IoU 0.17; c is
+  // apart.
+  const float dy = 10.0f * (1.0f - 0.6f / 1.3f);
+  Box in[4] = {box(0, 0, 10, 10, 0.9f), box(0, 0, 10, 8, 0.8f), box(50, 50, 10, 10, 0.5f),
+               box(0, dy, 10, 10, 0.7f)};
+  Box b[4];
+  // Greedy NMS at 0.5 drops b; d (IoU 0.3) stays.
+  std::copy_n(in, 4, b);
+  ASSERT_EQ(ld::pool_nms(b, 4, 0.5f, 10, 0.0f), 3);
+  EXPECT_FLOAT_EQ(b[0].score, 0.9f);
+  EXPECT_FLOAT_EQ(b[1].score, 0.7f);
+  EXPECT_FLOAT_EQ(b[2].score, 0.5f);
+  // Soft, p = 1: b stays at 0.8 (1 - 0.8) = 0.16 and comes last; d is under the threshold.
+  std::copy_n(in, 4, b);
+  ASSERT_EQ(ld::pool_nms(b, 4, 0.5f, 10, 0.0f, 1.0f), 4);
+  EXPECT_FLOAT_EQ(b[0].score, 0.9f);
+  EXPECT_FLOAT_EQ(b[1].score, 0.7f);
+  EXPECT_FLOAT_EQ(b[2].score, 0.5f);
+  EXPECT_FLOAT_EQ(b[3].h, 8.0f);
+  EXPECT_NEAR(b[3].score, 0.16, 1e-6);
+  // p = 2: 0.8 * 0.04; at threshold 0.2 d decays too, by (1 - 0.3)^2, below c.
+  std::copy_n(in, 4, b);
+  ASSERT_EQ(ld::pool_nms(b, 4, 0.2f, 10, 0.0f, 2.0f), 4);
+  EXPECT_FLOAT_EQ(b[1].score, 0.5f);
+  EXPECT_NEAR(b[2].score, 0.7 * 0.49, 1e-5);
+  EXPECT_NEAR(b[3].score, 0.8 * 0.04, 1e-6);
+  // (d, kept third, does not decay b further: IoU 0.17 < 0.2.) min_score stops at the first
+  // remaining box under it; max_keep caps.
+  std::copy_n(in, 4, b);
+  EXPECT_EQ(ld::pool_nms(b, 4, 0.5f, 10, 0.2f, 1.0f), 3);
+  std::copy_n(in, 4, b);
+  EXPECT_EQ(ld::pool_nms(b, 4, 0.5f, 2, 0.0f, 1.0f), 2);
+  // Equal scores: the first in input order is kept first; an exact duplicate decays to 0.
+  Box dup[3] = {box(5, 5, 20, 20, 0.3f), box(40, 5, 20, 20, 0.3f), box(5, 5, 20, 20, 0.3f)};
+  ASSERT_EQ(ld::pool_nms(dup, 3, 0.5f, 10, 0.0f, 1.0f), 3);
+  EXPECT_FLOAT_EQ(dup[0].x, 5.0f);
+  EXPECT_FLOAT_EQ(dup[1].x, 40.0f);
+  EXPECT_FLOAT_EQ(dup[2].score, 0.0f);
+  EXPECT_EQ(ld::pool_nms(dup, 0, 0.5f, 10, 0.0f, 1.0f), 0);
+}
+
 TEST(LocalizeScore, PoolSupportRaisesBoxesOtherMembersAgreeOn) {
   auto box = [](float x, float w, float score) {
     Box b;

@@ -138,6 +138,7 @@ TEST(LocalizeConfigJson, VariantsAreWrittenAsDifferencesAndInheritTheRest) {
   c.variant_iou = 0.5f;
   c.variant_support = 2.0f;
   c.variant_support_iou = 0.6f;
+  c.variant_soft = 1.5f;
   LocalizeConfig v = c;
   v.anomaly_threshold = 0.9f;
   v.rescore = true;
@@ -160,6 +161,8 @@ TEST(LocalizeConfigJson, VariantsAreWrittenAsDifferencesAndInheritTheRest) {
   EXPECT_FLOAT_EQ(back->variant_iou, 0.5f);
   EXPECT_FLOAT_EQ(back->variant_support, 2.0f);
   EXPECT_FLOAT_EQ(back->variant_support_iou, 0.6f);
+  EXPECT_FLOAT_EQ(back->variant_soft, 1.5f);
+  EXPECT_EQ(text.find("\"variant_soft\"", text.find("\"variants\"")), std::string::npos) << text;
   EXPECT_FLOAT_EQ(back->variants[0].anomaly_threshold, 0.9f);
   EXPECT_EQ(back->variants[0].min_area, 32);  // inherited
   EXPECT_FLOAT_EQ(back->variants[0].rescore_weight[15], 3.0f);
@@ -201,6 +204,8 @@ TEST(LocalizeConfigJson, VariantErrorsNameTheVariant) {
       "\"variants\"[0]: LocalizeConfig.anomaly_threshold: expected a value in [0, 1], got 2");
   expect_error(R"({"variant_iou": 1.5})", "variant_iou: expected a value in [0, 1], got 1.5");
   expect_error(R"({"variant_support": -1})", "variant_support: expected a value in [0, 100]");
+  expect_error(R"({"variant_soft": 20})", "variant_soft: expected a value in [0, 16], got 20");
+  expect_error(R"({"variant_soft": "soft"})", "variant_soft");
   expect_error(R"({"variant_support_iou": 2})",
                "variant_support_iou: expected a value in [0, 1], got 2");
   std::string many = R"({"variants": [)";

@@ -258,7 +258,8 @@ double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members,
             pool_cfg.variant_support);
       }
       const int n = component::localize_detail::pool_nms(pool.data(), static_cast<int>(pool.size()),
-                                                         pool_cfg.variant_iou, kCap, 0.0f);
+                                                         pool_cfg.variant_iou, kCap, 0.0f,
+                                                         pool_cfg.variant_soft);
       for (int i = 0; i < n; ++i) {
         CocoDetection det;
         det.image_id = cache[k].id;
@@ -340,6 +341,7 @@ int localize_main(int argc, char** argv) {
     start.variant_iou = LocalizeConfig{}.variant_iou;
     start.variant_support = LocalizeConfig{}.variant_support;
     start.variant_support_iou = LocalizeConfig{}.variant_support_iou;
+    start.variant_soft = LocalizeConfig{}.variant_soft;
     if (app.count("--shifts") == 0) shifts = start.mae_shifts;
     if (app.count("--zoom") == 0) zoom = start.mae_zoom;
   }
@@ -665,6 +667,31 @@ int localize_main(int argc, char** argv) {
                    "%s: variants: agreement weight %g at IoU %g -> pooled 2-fold AP + AP50 %.4f\n",
                    tag, best.variant_support, best.variant_support_iou, current);
     }
+    // Soft-NMS for the pool, with its IoU threshold (the agreement term is then chosen again).
+    const double before_soft = current;
+    if (!chosen.empty()) {
+      for (double p : {0.5, 1.0, 2.0, 3.0, 4.0, 6.0}) {
+        for (double iou : {0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6}) {
+          LocalizeConfig trial = best;
+          trial.variant_soft = float(p), trial.variant_iou = float(iou);
+          adopt_if_better(trial);
+        }
+      }
+      if (best.variant_soft > 0.0f) {
+        for (double si : {0.5, 0.6, 0.7, 0.8}) {
+          for (double sw : {0.0, 0.5, 1.0, 2.0, 3.0, 4.0}) {
+            LocalizeConfig trial = best;
+            trial.variant_support = float(sw), trial.variant_support_iou = float(si);
+            adopt_if_better(trial);
+          }
+        }
+      }
+      std::fprintf(stderr,
+                   "%s: variants: soft-NMS power %g at IoU %g, agreement weight %g at IoU %g -> "
+                   "pooled 2-fold AP + AP50 %.4f\n",
+                   tag, best.variant_soft, best.variant_iou, best.variant_support,
+                   best.variant_support_iou, current);
+    }
     nlohmann::ordered_json names = nlohmann::ordered_json::array();
     for (std::size_t c : chosen) {
       LocalizeConfig v = cands[c].cfg;
@@ -686,6 +713,7 @@ int localize_main(int argc, char** argv) {
     variants_info = {{"candidates", cands.size()},
                      {"cv_objective_before", alone},
                      {"cv_objective_without_agreement", before_support},
+                     {"cv_objective_without_soft_nms", before_soft},
                      {"cv_objective_after", current},
                      {"chosen", names}};
   }

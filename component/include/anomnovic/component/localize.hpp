@@ -47,7 +47,8 @@
 //     its own thresholds and learned score, at most max_detections boxes each); the boxes of this
 //     configuration and of its variants are pooled, sorted by score (stable: this configuration
 //     first, then the variants in order) and deduplicated by greedy NMS (box IoU > variant_iou
-//     with a kept box drops a box), then cut to max_detections and min_score.
+//     with a kept box drops a box; with variant_soft p > 0 its score is multiplied by
+//     (1 - IoU)^p instead, soft-NMS), then cut to max_detections and min_score.
 #pragma once
 
 #include <cstdint>
@@ -159,6 +160,11 @@ struct LocalizeConfig {
   // 0 = off.
   float variant_support = 0.0f;
   float variant_support_iou = 0.7f;
+  // Step 12's NMS made soft (Bodla et al. 2017, linear): 0 = greedy NMS; p > 0: a box with box
+  // IoU > variant_iou with a kept box stays, its score times (1 - IoU)^p, and the next kept box is
+  // the highest-scored of the rest. Alternatives to a kept box then rank low instead of vanishing,
+  // which pays at the high COCO IoU thresholds.
+  float variant_soft = 0.0f;
 };
 inline constexpr int kMaxVariants = 32;
 
@@ -299,8 +305,12 @@ void box_context(const double* sat, std::size_t stride, int size, int x0, int y0
 void sort_by_score(Box* boxes, int n) noexcept;
 // Step 12's dedupe, in place: stable sort of boxes[0, n) by score descending (sort_by_score),
 // then greedy NMS (a box whose IoU with a kept box is > iou is dropped), keeping at most
-// max_keep boxes with score >= min_score at the front. Returns their count.
-int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score) noexcept;
+// max_keep boxes with score >= min_score at the front. Returns their count. With soft = p > 0,
+// soft-NMS: repeatedly the highest-scored remaining box (the first of equals) is kept and every
+// remaining box with IoU > iou with it has its score multiplied by (1 - IoU)^p; it stops at
+// max_keep boxes or when the best remaining score is below min_score (O(n^2), no allocation).
+int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score,
+             float soft = 0.0f) noexcept;
 // Step 12's agreement term, in place: boxes[i] comes from pool member member[i] (of `members`,
 // at most kMaxVariants + 1); its score becomes sigmoid(logit(s) + weight * k / (members - 1)), k =
 // the number of other members with a box of box IoU > iou with it (s clamped to [1e-6, 1 - 1e-6]).
