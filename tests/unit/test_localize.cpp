@@ -59,6 +59,12 @@ LocalizeConfig small_config() {
   return c;
 }
 
+Box box(float x, float y, float w, float h, float score) {
+  Box b;
+  b.x = x, b.y = y, b.w = w, b.h = h, b.score = score;
+  return b;
+}
+
 Localizer make(const LocalizeConfig& cfg, int s, int max_det = 16) {
   auto l = Localizer::configure(cfg, s, max_det);
   EXPECT_TRUE(l) << (l ? "" : l.error().message);
@@ -644,11 +650,6 @@ TEST(Localize, RescoreReordersBeforeTheCap) {
 }
 
 TEST(LocalizeScore, PoolNmsSortsStablyDedupesAndCuts) {
-  auto box = [](float x, float y, float w, float h, float score) {
-    Box b;
-    b.x = x, b.y = y, b.w = w, b.h = h, b.score = score;
-    return b;
-  };
   // b overlaps a with IoU 0.6 (10 x 10 boxes 2.5 px apart: 75 / 125); c ties a's score.
   Box in[5] = {box(0, 0, 10, 10, 0.5f), box(2.5f, 0, 10, 10, 0.9f), box(50, 50, 4, 4, 0.5f),
                box(80, 0, 10, 10, 0.2f), box(0, 80, 10, 10, 0.01f)};
@@ -678,11 +679,6 @@ TEST(LocalizeScore, PoolNmsSortsStablyDedupesAndCuts) {
 }
 
 TEST(LocalizeScore, PoolSoftNmsDecaysOverlapsInsteadOfDroppingThem) {
-  auto box = [](float x, float y, float w, float h, float score) {
-    Box b;
-    b.x = x, b.y = y, b.w = w, b.h = h, b.score = score;
-    return b;
-  };
   // b overlaps a with IoU 0.8 (10 x 8 inside 10 x 10); d, a 10 x 10 box dy px below a, with IoU
   // 0.3 (intersection I = 10 (10 - dy) = 0.3 (200 - I), I = 60 / 1.3) and b with IoU 0.17; c is
   // apart.

@@ -628,31 +628,39 @@ int localize_main(int argc, char** argv) {
     };
     std::fprintf(stderr, "%s: variants: %zu candidates, pooled 2-fold AP + AP50 %.4f alone\n", tag,
                  cands.size(), alone);
-    while (static_cast<int>(chosen.size()) < max_variants) {
-      std::size_t pick = cands.size();
-      double pick_obj = current + variant_min_gain;  // each variant costs a Localizer pass
-      for (std::size_t c = 0; c < cands.size(); ++c) {
-        if (std::find(chosen.begin(), chosen.end(), c) != chosen.end()) continue;
-        if (!scored[c + 1].fit_all.converged) continue;
-        members.push_back(&scored[c + 1]);
-        const double obj = pooled_cv_objective(members, best, fold, cache, *gt);
-        members.pop_back();
-        if (obj > pick_obj) pick = c, pick_obj = obj;
+    // Greedy growth: adds the best candidate while it raises the pooled objective by more than
+    // variant_min_gain, re-choosing the pool's NMS threshold after each (from the soft-NMS range
+    // once soft-NMS is on).
+    auto grow = [&] {
+      while (static_cast<int>(chosen.size()) < max_variants) {
+        std::size_t pick = cands.size();
+        double pick_obj = current + variant_min_gain;  // each variant costs a Localizer pass
+        for (std::size_t c = 0; c < cands.size(); ++c) {
+          if (std::find(chosen.begin(), chosen.end(), c) != chosen.end()) continue;
+          if (!scored[c + 1].fit_all.converged) continue;
+          members.push_back(&scored[c + 1]);
+          const double obj = pooled_cv_objective(members, best, fold, cache, *gt);
+          members.pop_back();
+          if (obj > pick_obj) pick = c, pick_obj = obj;
+        }
+        if (pick == cands.size()) break;
+        chosen.push_back(pick);
+        members.push_back(&scored[pick + 1]);
+        current = pick_obj;
+        const std::vector<double> ious =
+            best.variant_soft > 0.0f ? std::vector<double>{0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6}
+                                     : std::vector<double>{0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75};
+        for (double iou : ious) {
+          LocalizeConfig trial = best;
+          trial.variant_iou = float(iou);
+          adopt_if_better(trial);
+        }
+        std::fprintf(stderr,
+                     "%s: variants: + %-40s -> pooled 2-fold AP + AP50 %.4f (variant_iou %g)\n",
+                     tag, cands[pick].name.c_str(), current, best.variant_iou);
       }
-      if (pick == cands.size()) break;
-      chosen.push_back(pick);
-      members.push_back(&scored[pick + 1]);
-      current = pick_obj;
-      // The pool's NMS threshold, again for the grown pool.
-      for (double iou : {0.4, 0.5, 0.55, 0.6, 0.65, 0.7, 0.75}) {
-        LocalizeConfig trial = best;
-        trial.variant_iou = float(iou);
-        adopt_if_better(trial);
-      }
-      std::fprintf(stderr,
-                   "%s: variants: + %-40s -> pooled 2-fold AP + AP50 %.4f (variant_iou %g)\n", tag,
-                   cands[pick].name.c_str(), current, best.variant_iou);
-    }
+    };
+    grow();
     // The agreement term for the chosen pool.
     const double before_support = current;
     if (!chosen.empty()) {
@@ -692,6 +700,10 @@ int localize_main(int argc, char** argv) {
                    tag, best.variant_soft, best.variant_iou, best.variant_support,
                    best.variant_support_iou, current);
     }
+    // Under soft-NMS further variants can pay (their alternatives are kept, ranked low): grow
+    // the pool again.
+    const std::size_t before_regrow = chosen.size();
+    if (best.variant_soft > 0.0f) grow();
     nlohmann::ordered_json names = nlohmann::ordered_json::array();
     for (std::size_t c : chosen) {
       LocalizeConfig v = cands[c].cfg;
@@ -714,6 +726,7 @@ int localize_main(int argc, char** argv) {
                      {"cv_objective_before", alone},
                      {"cv_objective_without_agreement", before_support},
                      {"cv_objective_without_soft_nms", before_soft},
+                     {"added_under_soft_nms", chosen.size() - before_regrow},
                      {"cv_objective_after", current},
                      {"chosen", names}};
   }
