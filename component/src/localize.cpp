@@ -23,12 +23,15 @@ double box_intersection(const Box& b, const Box& c) noexcept {
 
 double box_area(const Box& b) noexcept { return static_cast<double>(b.w) * b.h; }
 
-// Box IoU > iou (false for two empty boxes).
-bool iou_above(const Box& b, const Box& c, float iou) noexcept {
+// Box IoU (0 for two empty boxes).
+double box_iou(const Box& b, const Box& c) noexcept {
   const double inter = box_intersection(b, c);
   const double uni = box_area(b) + box_area(c) - inter;
-  return uni > 0.0 && inter / uni > iou;
+  return uni > 0.0 ? inter / uni : 0.0;
 }
+
+// Box IoU > iou (false for two empty boxes).
+bool iou_above(const Box& b, const Box& c, float iou) noexcept { return box_iou(b, c) > iou; }
 
 // Largest h with h^2 <= r^2 - dy^2, for dy in [-r, r].
 void disc_half_widths(int radius, int* hw) noexcept {
@@ -211,14 +214,9 @@ int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score, float 
       const Box b = boxes[best];
       for (int j = best; j > kept; --j) boxes[j] = boxes[j - 1];  // the rest keep their order
       boxes[kept] = b;
-      const double ab = box_area(b);
       for (int j = kept + 1; j < n; ++j) {
-        const double inter = box_intersection(b, boxes[j]);
-        const double uni = ab + box_area(boxes[j]) - inter;
-        const double v = uni > 0.0 ? inter / uni : 0.0;
-        if (v > iou) {
-          boxes[j].score = static_cast<float>(boxes[j].score * std::pow(1.0 - v, soft));
-        }
+        const double v = box_iou(b, boxes[j]);
+        if (v > iou) boxes[j].score = static_cast<float>(boxes[j].score * std::pow(1.0 - v, soft));
       }
     }
     return kept;
@@ -434,15 +432,14 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   l.anom_sig_.assign(n, 0.0f);
   l.recon_l1_.assign(n, 0.0f);
   l.sat_.assign(3 * l.sat_stride(), 0.0);
+  // A variant reads this configuration's sigmoid, and its error and tables when the channel
+  // weights are the same (run_steps' sharing): it does not need its own.
   for (Localizer& v : l.variants_) {
+    std::vector<float>().swap(v.anom_sig_);
     const float* vw = v.cfg_.recon_channel_weight;
     if (std::equal(vw, vw + 3, cfg.recon_channel_weight)) {
-      // Reads this configuration's error, sigmoid and tables (run_steps' sharing).
-      std::vector<float>().swap(v.anom_sig_);
       std::vector<float>().swap(v.recon_l1_);
       std::vector<double>().swap(v.sat_);
-    } else {
-      std::vector<float>().swap(v.anom_sig_);  // the sigmoid is always shared
     }
   }
   if (!cfg.variants.empty()) {

@@ -722,16 +722,12 @@ TEST(LocalizeScore, PoolSoftNmsDecaysOverlapsInsteadOfDroppingThem) {
 }
 
 TEST(LocalizeScore, PoolSupportRaisesBoxesOtherMembersAgreeOn) {
-  auto box = [](float x, float w, float score) {
-    Box b;
-    b.x = x, b.y = 0, b.w = w, b.h = 10, b.score = score;
-    return b;
-  };
+  auto row_box = [](float x, float w, float score) { return box(x, 0, w, 10, score); };
   // Three members. The first box (member 0) is found by member 1 (IoU 1) and twice by member 2
   // (IoU 0.9 and 0.95, counted once); the box at x 50 (member 0) by nobody: the one at x 55
   // (member 1) overlaps it at IoU 1 / 3.
-  Box boxes[6] = {box(0, 10, 0.5f),      box(0, 10, 0.4f),  box(1, 9, 0.3f),
-                  box(0.5f, 9.5f, 0.2f), box(50, 10, 0.6f), box(55, 10, 0.1f)};
+  Box boxes[6] = {row_box(0, 10, 0.5f),      row_box(0, 10, 0.4f),  row_box(1, 9, 0.3f),
+                  row_box(0.5f, 9.5f, 0.2f), row_box(50, 10, 0.6f), row_box(55, 10, 0.1f)};
   const std::uint8_t member[6] = {0, 1, 2, 2, 0, 1};
   auto expect = [](double s, int k) {
     return static_cast<float>(1.0 / (1.0 + std::exp(-(std::log(s / (1 - s)) + 2.0 * k / 2.0))));
@@ -743,7 +739,7 @@ TEST(LocalizeScore, PoolSupportRaisesBoxesOtherMembersAgreeOn) {
   EXPECT_FLOAT_EQ(boxes[4].score, 0.6f);            // k = 0: unchanged
   EXPECT_FLOAT_EQ(boxes[5].score, 0.1f);
   // One member: nothing to agree with.
-  Box one[1] = {box(0, 10, 0.5f)};
+  Box one[1] = {row_box(0, 10, 0.5f)};
   const std::uint8_t m0[1] = {0};
   ld::pool_support(one, m0, 1, 1, 0.7f, 2.0f);
   EXPECT_FLOAT_EQ(one[0].score, 0.5f);
@@ -906,12 +902,15 @@ TEST(Localize, BoxContextReadsTheMapsAroundTheBox) {
   Box pooled[16];
   const int np = lp.run(m.out.data(), m.in.data(), 64, 64, pooled);
   ASSERT_GE(np, 2);
+  int same_box = 0;  // the configuration's and the variant's (variant_iou 1 keeps both)
   for (int i = 0; i < np; ++i) {
     if (pooled[i].x != b.x || pooled[i].w != b.w) continue;
+    ++same_box;
     EXPECT_EQ(pooled[i].anomaly_ring, b.anomaly_ring);
     EXPECT_EQ(pooled[i].recon_in, b.recon_in);
     EXPECT_EQ(pooled[i].table_ring, b.table_ring);
   }
+  EXPECT_GE(same_box, 2);
 }
 
 TEST(Localize, ConfigErrorsNameTheField) {

@@ -661,16 +661,19 @@ int localize_main(int argc, char** argv) {
       }
     };
     grow();
-    // The agreement term for the chosen pool.
-    const double before_support = current;
-    if (!chosen.empty()) {
+    // The agreement term: each weight at each IoU, adopted where it raises the objective.
+    auto sweep_agreement = [&](std::initializer_list<double> weights) {
       for (double si : {0.5, 0.6, 0.7, 0.8}) {
-        for (double sw : {0.5, 1.0, 2.0, 3.0, 4.0}) {
+        for (double sw : weights) {
           LocalizeConfig trial = best;
           trial.variant_support = float(sw), trial.variant_support_iou = float(si);
           adopt_if_better(trial);
         }
       }
+    };
+    const double before_support = current;
+    if (!chosen.empty()) {
+      sweep_agreement({0.5, 1.0, 2.0, 3.0, 4.0});
       std::fprintf(stderr,
                    "%s: variants: agreement weight %g at IoU %g -> pooled 2-fold AP + AP50 %.4f\n",
                    tag, best.variant_support, best.variant_support_iou, current);
@@ -685,15 +688,7 @@ int localize_main(int argc, char** argv) {
           adopt_if_better(trial);
         }
       }
-      if (best.variant_soft > 0.0f) {
-        for (double si : {0.5, 0.6, 0.7, 0.8}) {
-          for (double sw : {0.0, 0.5, 1.0, 2.0, 3.0, 4.0}) {
-            LocalizeConfig trial = best;
-            trial.variant_support = float(sw), trial.variant_support_iou = float(si);
-            adopt_if_better(trial);
-          }
-        }
-      }
+      if (best.variant_soft > 0.0f) sweep_agreement({0.0, 0.5, 1.0, 2.0, 3.0, 4.0});
       std::fprintf(stderr,
                    "%s: variants: soft-NMS power %g at IoU %g, agreement weight %g at IoU %g -> "
                    "pooled 2-fold AP + AP50 %.4f\n",

@@ -40,9 +40,9 @@
 // 11. Optional (rescore): every box surviving 9 gets score'' = sigmoid(rescore_bias + sum_k
 //     rescore_weight[k] * f_k) over the box features of rescore_features() (its step-9 score,
 //     size, shape, rank, source, fill, the maps inside and around it, and overlaps with the other
-//     boxes of the frame), a logistic
-//     model that `anomnovic-train localize` fits on a validation set; boxes are re-sorted by
-//     score'' (stable) before the max_detections cut; boxes with score'' < min_score are dropped.
+//     boxes of the frame), a logistic model that `anomnovic-train localize` fits on a validation
+//     set; boxes are re-sorted by score'' (stable) before the max_detections cut; boxes with
+//     score'' < min_score are dropped.
 // 12. Optional (variants): every variant configuration runs steps 1-11 on the same maps (each with
 //     its own thresholds and learned score, at most max_detections boxes each); the boxes of this
 //     configuration and of its variants are pooled, sorted by score (stable: this configuration
@@ -259,8 +259,8 @@ class Localizer {
   std::vector<float> anom_sig_;      // sigmoid(anomaly logit) on every pixel
   std::vector<float> recon_l1_;      // sum_c w_c |Î_c - I_c| on every pixel
   // Summed-area tables ((S + 1)^2 each) of anom_sig_, recon_l1_ and the table probability, for
-  // the Box context fields; a variant with its configuration's channel
-  // weights reads its configuration's (empty here).
+  // the Box context fields; a variant with its configuration's channel weights reads its
+  // configuration's (empty here).
   std::vector<double> sat_;
   std::vector<Box> pooled_;                  // step 12: (1 + variants) * max_detections boxes
   std::vector<std::uint8_t> pooled_member_;  // step 12: which member each pooled box came from
