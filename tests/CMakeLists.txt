@@ -280,6 +280,9 @@ endif()
 # The localizer's learned score: its logistic fit (anomnovic-train localize, step 11).
 anomnovic_add_test(test_logistic_fit unit unit/test_logistic_fit.cpp)
 target_link_libraries(test_logistic_fit PRIVATE anomnovic_workspace)
+# ... and its learned pool score: boosted trees (XGBoost) converted for the Localizer.
+anomnovic_add_test(test_tree_fit unit unit/test_tree_fit.cpp)
+target_link_libraries(test_tree_fit PRIVATE anomnovic_tree_fit)
 
 # Synthetic workspace renderer (issue 4): camera model, table mask, GT boxes, the CLI.
 anomnovic_add_test(test_workspace unit unit/test_workspace.cpp)
@@ -301,5 +304,5 @@ target_compile_definitions(test_shipped_model PRIVATE
   ANOMNOVIC_TRAIN_PATH="$<TARGET_FILE:anomnovic-train>"
   ANOMNOVIC_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/workspace-mae-s"
   ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
-  ANOMNOVIC_MIN_AP50=0.78 ANOMNOVIC_MIN_AP=0.47)
+  ANOMNOVIC_MIN_AP50=0.80 ANOMNOVIC_MIN_AP=0.50)
 add_dependencies(test_shipped_model anomnovic anomnovic-train)

@@ -11,6 +11,7 @@ packages=(
   zlib1g-dev libicu-dev   # BPE tokenizer: gzip merges file, Unicode normalisation/classes
   libsentencepiece-dev python3-sentencepiece   # SigLIP (NOVIC ta4) class lists; converter
   libtorch-dev   # reference tests and the bench baseline only; the runtime never links it
+  libxgboost-dev   # anomnovic-train localize: the learned pool score's boosted trees (training only)
   python3-torch python3-numpy   # tools/convert_mae_checkpoint.py (MAE training checkpoint -> model dir)
   clang-format
   libfastrtps-dev fastddsgen   # DDS: Fast DDS 2.9 and the IDL code generator (ANOMNOVIC_WITH_DDS)

@@ -19,6 +19,23 @@ target_link_libraries(anomnovic_workspace PUBLIC anomnovic::runtime ${OpenCV_LIB
   PRIVATE nlohmann_json::nlohmann_json)
 target_compile_options(anomnovic_workspace PRIVATE ${ANOMNOVIC_WARNINGS})
 
+# XGBoost (libxgboost-dev): the localizer's learned pool score (boosted trees). Found by hand:
+# Debian's xgboost-config.cmake also imports the `xgboost` command-line tool, which that package
+# does not ship.
+find_path(ANOMNOVIC_XGBOOST_INCLUDE xgboost/c_api.h)
+find_library(ANOMNOVIC_XGBOOST_LIBRARY xgboost)
+if(NOT ANOMNOVIC_XGBOOST_INCLUDE OR NOT ANOMNOVIC_XGBOOST_LIBRARY)
+  message(FATAL_ERROR "anomnovic-train needs XGBoost's C API (tools/install-deps.sh: "
+    "libxgboost-dev): include='${ANOMNOVIC_XGBOOST_INCLUDE}' "
+    "library='${ANOMNOVIC_XGBOOST_LIBRARY}'")
+endif()
+add_library(anomnovic_tree_fit STATIC src/tree_fit.cpp)
+target_include_directories(anomnovic_tree_fit PUBLIC ${CMAKE_CURRENT_SOURCE_DIR}/include)
+target_include_directories(anomnovic_tree_fit SYSTEM PRIVATE ${ANOMNOVIC_XGBOOST_INCLUDE})
+target_link_libraries(anomnovic_tree_fit PUBLIC anomnovic::component
+  PRIVATE ${ANOMNOVIC_XGBOOST_LIBRARY} nlohmann_json::nlohmann_json)
+target_compile_options(anomnovic_tree_fit PRIVATE ${ANOMNOVIC_WARNINGS})
+
 set(_train_sources src/main.cpp src/workspace_command.cpp src/localize_command.cpp)
 if(ANOMNOVIC_WITH_TORCH)
   # libtorch MAE (facebookresearch names): training, the golden tests' reference, the bench's
@@ -49,7 +66,8 @@ if(ANOMNOVIC_WITH_TORCH)
 endif()
 
 add_executable(anomnovic-train ${_train_sources})
-target_link_libraries(anomnovic-train PRIVATE anomnovic_workspace anomnovic::component CLI11::CLI11
+target_link_libraries(anomnovic-train PRIVATE anomnovic_workspace anomnovic_tree_fit
+  anomnovic::component CLI11::CLI11
   nlohmann_json::nlohmann_json)
 target_compile_options(anomnovic-train PRIVATE ${ANOMNOVIC_WARNINGS})
 if(ANOMNOVIC_WITH_TORCH)

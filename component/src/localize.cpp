@@ -30,6 +30,17 @@ double box_iou(const Box& b, const Box& c) noexcept {
   return uni > 0.0 ? inter / uni : 0.0;
 }
 
+// c's intersection with b (of area area_b), c's area and their IoU (0 for two empty boxes).
+struct Overlap {
+  double inter, area, iou;
+};
+Overlap overlap(const Box& b, double area_b, const Box& c) noexcept {
+  const double inter = box_intersection(b, c);
+  const double area = box_area(c);
+  const double uni = area_b + area - inter;
+  return {inter, area, uni > 0.0 ? inter / uni : 0.0};
+}
+
 // Box IoU > iou (false for two empty boxes).
 bool iou_above(const Box& b, const Box& c, float iou) noexcept { return box_iou(b, c) > iou; }
 
@@ -107,13 +118,10 @@ void rescore_features(const Box* boxes, int n, int i, float frame_w, float frame
   int contains = 0, contained = 0;
   for (int j = 0; j < n; ++j) {
     if (j == i) continue;
-    const Box& c = boxes[j];
-    const double inter = box_intersection(b, c);
-    const double carea = box_area(c);
-    const double uni = area + carea - inter;
-    if (uni > 0.0) max_iou = std::max(max_iou, inter / uni);
-    if (inter > 0.7 * carea) ++contains;
-    if (inter > 0.7 * area) ++contained;
+    const Overlap o = overlap(b, area, boxes[j]);
+    max_iou = std::max(max_iou, o.iou);
+    if (o.inter > 0.7 * o.area) ++contains;
+    if (o.inter > 0.7 * area) ++contained;
   }
   const double s = b.score;
   f[0] = static_cast<float>(s);
@@ -248,6 +256,91 @@ void pool_support(Box* boxes, const std::uint8_t* member, int n, int members, fl
   }
 }
 
+void pool_features(const Box* boxes, const std::uint8_t* member, const float* member_features,
+                   int n, int members, float frame_w, float frame_h, float* out) noexcept {
+  constexpr int kMaxParts = 32;
+  const int nf = pool_feature_count(members);
+  const double frame = std::max(1.0, static_cast<double>(frame_w) * frame_h);
+  const double others = members > 1 ? members - 1 : 1;
+  for (int i = 0; i < n; ++i) {
+    const Box& b = boxes[i];
+    const double area = box_area(b);
+    bool seen07[kMaxVariants + 1] = {}, seen05[kMaxVariants + 1] = {};
+    int k07 = 0, k05 = 0, np = 0;
+    int parts[kMaxParts];
+    double parts_sum = 0, parts_max = 0, cont_sum = 0, cont_max = 0, agree = 0;
+    for (int j = 0; j < n; ++j) {
+      if (j == i) continue;
+      const auto [inter, carea, iou] = overlap(b, area, boxes[j]);
+      const double sj = boxes[j].score;
+      if (member[j] != member[i]) {
+        if (iou > 0.7 && !seen07[member[j]]) seen07[member[j]] = true, ++k07;
+        if (iou > 0.5) {
+          if (!seen05[member[j]]) seen05[member[j]] = true, ++k05;
+          agree = std::max(agree, sj);
+        }
+      }
+      if (carea > 0.0 && inter > 0.7 * carea && carea < 0.5 * area) {
+        parts_sum += sj, parts_max = std::max(parts_max, sj);
+        if (sj > 0.2 && np < kMaxParts) parts[np++] = j;
+      }
+      if (area > 0.0 && inter > 0.7 * area && area < 0.5 * carea) {
+        cont_sum += sj, cont_max = std::max(cont_max, sj);
+      }
+    }
+    double split = 0.0;
+    for (int u = 0; u < np; ++u) {
+      for (int v = u + 1; v < np; ++v) {
+        if (box_iou(boxes[parts[u]], boxes[parts[v]]) < 0.05) {
+          split = std::max<double>(split, std::min(boxes[parts[u]].score, boxes[parts[v]].score));
+        }
+      }
+    }
+    const double sc = std::clamp(static_cast<double>(b.score), 1e-6, 1.0 - 1e-6);
+    float* f = out + static_cast<std::size_t>(i) * nf;
+    f[0] = static_cast<float>(std::log(sc / (1.0 - sc)));
+    f[1] = static_cast<float>(k07 / others);
+    f[2] = static_cast<float>(k05 / others);
+    f[3] = static_cast<float>(parts_sum / members);
+    f[4] = static_cast<float>(parts_max);
+    f[5] = static_cast<float>(cont_sum / members);
+    f[6] = static_cast<float>(cont_max);
+    f[7] = static_cast<float>(agree);
+    f[8] = static_cast<float>(split);
+    f[9] = static_cast<float>(std::log(area / frame + 1e-6));
+    f[10] = 0.0f;  // in_split: below, once every box's split_pair is known
+    std::copy_n(member_features + static_cast<std::size_t>(i) * kRescoreFeatures, kRescoreFeatures,
+                f + kPoolOwnFeatures);
+    std::fill_n(f + kPoolBaseFeatures, members, 0.0f);
+    f[kPoolBaseFeatures + member[i]] = 1.0f;
+  }
+  for (int i = 0; i < n; ++i) {
+    const double area = box_area(boxes[i]);
+    float in_split = 0.0f;
+    for (int j = 0; j < n; ++j) {
+      if (j == i) continue;
+      const double carea = box_area(boxes[j]);
+      if (area > 0.0 && box_intersection(boxes[i], boxes[j]) > 0.7 * area && area < 0.5 * carea)
+        in_split = std::max(in_split, out[static_cast<std::size_t>(j) * nf + 8]);
+    }
+    out[static_cast<std::size_t>(i) * nf + 10] = in_split;
+  }
+}
+
+float pool_model_score(const PoolModel& model, const float* f) noexcept {
+  const std::size_t trees = model.tree_start.size();
+  const PoolTreeNode* nodes = model.nodes.data();
+  float sum = 0.0f;
+  for (std::size_t t = 0; t < trees; ++t) {
+    const PoolTreeNode* tree = nodes + model.tree_start[t];
+    const PoolTreeNode* node = tree;
+    while (node->feature >= 0) node = tree + node->left + (f[node->feature] < node->value ? 0 : 1);
+    sum += node->value;
+  }
+  const double z = static_cast<double>(model.base_margin) + sum;
+  return static_cast<float>(1.0 / (1.0 + std::exp(-z)));
+}
+
 namespace {
 long long box_area(const Component& a) noexcept {
   return static_cast<long long>(std::max(a.x1 - a.x0, 0)) * std::max(a.y1 - a.y0, 0);
@@ -282,6 +375,71 @@ runtime::Error range_error(const char* name, double v, const char* range) {
 }
 
 bool in01(float v) { return std::isfinite(v) && v >= 0.0f && v <= 1.0f; }
+
+runtime::Error pool_error(const std::string& what) {
+  return runtime::make_error(Status::kInvalidArgument, field("pool_model") + what);
+}
+
+// The pool model's structure: sizes, feature indices, finite values and children that lie
+// after their parent inside the same tree (so that every walk ends at a leaf).
+runtime::Result check_pool_model(const LocalizeConfig& cfg) {
+  const PoolModel& m = cfg.pool_model;
+  if (m.empty()) {
+    if (!m.nodes.empty()) return pool_error(".nodes: nodes without trees");
+    return {};
+  }
+  if (!cfg.rescore) return pool_error(": needs the learned score (rescore) on");
+  for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
+    if (!cfg.variants[v].rescore) {
+      return pool_error(": needs the learned score (rescore) in every variant; variants[" +
+                        std::to_string(v) + "] has none");
+    }
+    if (!cfg.variants[v].pool_model.empty()) {
+      return runtime::make_error(Status::kInvalidArgument,
+                                 field("variants[") + std::to_string(v) +
+                                     "].pool_model: a variant has no pool model of its own");
+    }
+  }
+  if (cfg.variant_support != 0.0f) {
+    return pool_error(": replaces the agreement term: variant_support must be 0, got " +
+                      std::to_string(cfg.variant_support));
+  }
+  const int members = 1 + static_cast<int>(cfg.variants.size());
+  if (m.features != pool_feature_count(members)) {
+    return pool_error(".features: expected " + std::to_string(pool_feature_count(members)) + " (" +
+                      std::to_string(kPoolBaseFeatures) + " + " + std::to_string(members) +
+                      " pool members), got " + std::to_string(m.features));
+  }
+  if (!std::isfinite(m.base_margin)) return pool_error(".base_margin: expected a finite value");
+  const std::size_t total = m.nodes.size();
+  for (std::size_t t = 0; t < m.tree_start.size(); ++t) {
+    const std::string at = ".trees[" + std::to_string(t) + "]";
+    const std::size_t begin = static_cast<std::size_t>(m.tree_start[t]);
+    const std::size_t end =
+        t + 1 < m.tree_start.size() ? static_cast<std::size_t>(m.tree_start[t + 1]) : total;
+    if (m.tree_start[t] < 0 || begin >= end || end > total || (t == 0 && begin != 0)) {
+      return pool_error(at + ": expected a non-empty node range in order, got start " +
+                        std::to_string(m.tree_start[t]) + " of " + std::to_string(total) +
+                        " nodes");
+    }
+    const long long size = static_cast<long long>(end - begin);
+    for (long long i = 0; i < size; ++i) {
+      const PoolTreeNode& node = m.nodes[begin + static_cast<std::size_t>(i)];
+      const std::string nat = at + ".node[" + std::to_string(i) + "]";
+      if (!std::isfinite(node.value)) return pool_error(nat + ".value: expected a finite value");
+      if (node.feature == -1) continue;
+      if (node.feature < 0 || node.feature >= m.features) {
+        return pool_error(nat + ".feature: expected -1 or [0, " + std::to_string(m.features) +
+                          "), got " + std::to_string(node.feature));
+      }
+      if (node.left <= i || node.left + 1 >= size) {
+        return pool_error(nat + ".left: expected a child in (" + std::to_string(i) + ", " +
+                          std::to_string(size - 1) + "), got " + std::to_string(node.left));
+      }
+    }
+  }
+  return {};
+}
 
 }  // namespace
 
@@ -374,6 +532,8 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
     }
   }
 
+  if (auto r = check_pool_model(cfg); !r) return r.error();
+
   Localizer l;
   l.cfg_ = cfg;
   l.size_ = map_size;
@@ -406,7 +566,12 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   l.cands_.assign(2 * mc, Cand{});
   l.drop_.assign(2 * mc, 0);
   l.boxes_.assign(2 * mc, Box{});
-  if (cfg.rescore) l.features_.assign(kRescoreFeatures, 0.0f);
+  if (cfg.rescore) {
+    l.step_features_.assign(2 * mc * kRescoreFeatures, 0.0f);
+    l.box_features_.assign(2 * mc * kRescoreFeatures, 0.0f);
+    l.order_.assign(2 * mc, 0);
+    l.box_copy_.assign(2 * mc, Box{});
+  }
   for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
     const LocalizeConfig& vc = cfg.variants[v];
     const std::string at = field("variants[") + std::to_string(v) + "]";
@@ -442,9 +607,14 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
       std::vector<double>().swap(v.sat_);
     }
   }
-  if (!cfg.variants.empty()) {
+  if (!cfg.variants.empty() || !cfg.pool_model.empty()) {
     l.pooled_.assign((1 + cfg.variants.size()) * static_cast<std::size_t>(max_detections), Box{});
     l.pooled_member_.assign(l.pooled_.size(), 0);
+  }
+  if (!cfg.pool_model.empty()) {
+    l.pooled_features_.assign(l.pooled_.size() * kRescoreFeatures, 0.0f);
+    l.pool_features_.assign(l.pooled_.size() * static_cast<std::size_t>(cfg.pool_model.features),
+                            0.0f);
   }
   return l;
 }
@@ -635,23 +805,40 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
                    Box* out) noexcept {
   if (frame_w <= 0 || frame_h <= 0) return -1;
   const int nb = run_steps(mae_out, mae_in, frame_w, frame_h, nullptr);
-  if (variants_.empty()) {
+  const bool pool_model = !cfg_.pool_model.empty();
+  if (variants_.empty() && !pool_model) {
     const int count = std::min(nb, max_det_);
     std::copy_n(boxes_.data(), count, out);
     return count;
   }
   // 12: pool this configuration's boxes with its variants', then one NMS.
-  int n = std::min(nb, max_det_);
-  std::copy_n(boxes_.data(), n, pooled_.data());
-  std::fill_n(pooled_member_.data(), n, std::uint8_t{0});
+  int n = 0;
+  auto add = [&](const Localizer& m, int count, std::uint8_t index) {
+    std::copy_n(m.boxes_.data(), count, pooled_.data() + n);
+    std::fill_n(pooled_member_.data() + n, count, index);
+    if (pool_model) {
+      std::copy_n(m.box_features_.data(), static_cast<std::size_t>(count) * kRescoreFeatures,
+                  pooled_features_.data() + static_cast<std::size_t>(n) * kRescoreFeatures);
+    }
+    n += count;
+  };
+  add(*this, std::min(nb, max_det_), 0);
   for (std::size_t m = 0; m < variants_.size(); ++m) {
     Localizer& v = variants_[m];
     const int nv = std::min(v.run_steps(mae_out, mae_in, frame_w, frame_h, this), max_det_);
-    std::copy_n(v.boxes_.data(), nv, pooled_.data() + n);
-    std::fill_n(pooled_member_.data() + n, nv, static_cast<std::uint8_t>(m + 1));
-    n += nv;
+    add(v, nv, static_cast<std::uint8_t>(m + 1));
   }
-  if (cfg_.variant_support > 0.0f) {
+  if (pool_model) {
+    const int members = static_cast<int>(variants_.size()) + 1;
+    localize_detail::pool_features(pooled_.data(), pooled_member_.data(), pooled_features_.data(),
+                                   n, members, static_cast<float>(frame_w),
+                                   static_cast<float>(frame_h), pool_features_.data());
+    const std::size_t nf = static_cast<std::size_t>(cfg_.pool_model.features);
+    for (int i = 0; i < n; ++i) {
+      pooled_[i].score = localize_detail::pool_model_score(
+          cfg_.pool_model, pool_features_.data() + static_cast<std::size_t>(i) * nf);
+    }
+  } else if (cfg_.variant_support > 0.0f) {
     localize_detail::pool_support(pooled_.data(), pooled_member_.data(), n,
                                   static_cast<int>(variants_.size()) + 1, cfg_.variant_support_iou,
                                   cfg_.variant_support);
@@ -831,22 +1018,33 @@ int Localizer::run_steps(const float* mae_out, const float* mae_in, int frame_w,
   // 11: learned score over the features of all survivors, then a stable re-sort (insertion
   // sort: n is small, and std::stable_sort may allocate).
   if (cfg_.rescore) {
-    float* f = features_.data();
     // The features read the step-9 scores of the other boxes, so the new scores go to the
-    // candidates' slots first (cands_ is no longer needed) and are copied back after.
+    // candidates' slots first (cands_ is no longer needed).
+    constexpr std::size_t K = kRescoreFeatures;
     for (int i = 0; i < nb; ++i) {
+      float* f = step_features_.data() + static_cast<std::size_t>(i) * K;
       localize_detail::rescore_features(boxes_.data(), nb, i, fw, fh, f);
       cands_[i].score = localize_detail::rescore_score(cfg_.rescore_weight, cfg_.rescore_bias, f);
     }
-    // min_score applies to the final score: compact the survivors in place (order kept).
+    // min_score applies to the final score; the survivors are ordered by it, stable (insertion
+    // sort of their indices, as sort_by_score does), and their features follow them.
     int kept = 0;
     for (int i = 0; i < nb; ++i) {
       if (cands_[i].score < cfg_.min_score) continue;
-      boxes_[kept] = boxes_[i];
-      boxes_[kept++].score = cands_[i].score;
+      const float sc = cands_[i].score;
+      int j = kept++;
+      for (; j > 0 && cands_[order_[j - 1]].score < sc; --j) order_[j] = order_[j - 1];
+      order_[j] = i;
+    }
+    std::copy_n(boxes_.data(), nb, box_copy_.data());
+    for (int r = 0; r < kept; ++r) {
+      const std::size_t i = static_cast<std::size_t>(order_[r]);
+      boxes_[r] = box_copy_[i];
+      boxes_[r].score = cands_[i].score;
+      std::copy_n(step_features_.data() + i * K, K,
+                  box_features_.data() + static_cast<std::size_t>(r) * K);
     }
     nb = kept;
-    localize_detail::sort_by_score(boxes_.data(), nb);
   }
   return nb;
 }

@@ -29,6 +29,124 @@ double shortest(float f) {
   return std::strtod(buf, nullptr);
 }
 
+// "pool_model": false, or {"features": F, "base_margin": b, "trees": [{"feature": [...],
+// "value": [...], "left": [...]}, ...]} (Localizer::configure checks the structure).
+Expected<PoolModel> parse_pool_model(const Json& v, const std::string& source) {
+  const std::string at = source + ": \"pool_model\"";
+  PoolModel m;
+  if (v.is_boolean() && !v.get<bool>()) return m;
+  if (!v.is_object()) {
+    return make_error(Status::kInvalidArgument,
+                      at + ": expected false or an object, got " + type_name(v));
+  }
+  auto bad = [&](const std::string& where, const std::string& expected, const Json& got) {
+    std::string g = got.dump();
+    if (g.size() > 80) g = g.substr(0, 77) + "...";
+    return make_error(Status::kInvalidArgument,
+                      at + where + ": expected " + expected + ", got " + g);
+  };
+  bool have_features = false, have_trees = false;
+  for (auto it = v.begin(); it != v.end(); ++it) {
+    const std::string& k = it.key();
+    const Json& x = it.value();
+    if (k == "features") {
+      if (!x.is_number_integer()) return bad(".features", "an integer", x);
+      m.features = x.get<int>();
+      have_features = true;
+    } else if (k == "base_margin") {
+      if (!x.is_number()) return bad(".base_margin", "a number", x);
+      m.base_margin = x.get<float>();
+    } else if (k == "trees") {
+      if (!x.is_array() || x.empty()) return bad(".trees", "a non-empty array", x);
+      have_trees = true;
+      for (std::size_t t = 0; t < x.size(); ++t) {
+        const Json& tree = x[t];
+        const std::string tat = ".trees[" + std::to_string(t) + "]";
+        if (!tree.is_object() || tree.size() != 3 || !tree.contains("feature") ||
+            !tree.contains("value") || !tree.contains("left")) {
+          return bad(tat, "an object with \"feature\", \"value\" and \"left\"", tree);
+        }
+        const Json& f = tree["feature"];
+        const Json& val = tree["value"];
+        const Json& l = tree["left"];
+        if (!f.is_array() || f.empty()) return bad(tat + ".feature", "a non-empty array", f);
+        if (!val.is_array() || val.size() != f.size()) {
+          return bad(tat + ".value", "an array of " + std::to_string(f.size()) + " numbers", val);
+        }
+        if (!l.is_array() || l.size() != f.size()) {
+          return bad(tat + ".left", "an array of " + std::to_string(f.size()) + " integers", l);
+        }
+        m.tree_start.push_back(static_cast<std::int32_t>(m.nodes.size()));
+        for (std::size_t i = 0; i < f.size(); ++i) {
+          auto where = [&](const char* key) {
+            std::string w = tat;
+            w += key;
+            w += '[';
+            w += std::to_string(i);
+            w += ']';
+            return w;
+          };
+          if (!f[i].is_number_integer()) return bad(where(".feature"), "an integer", f[i]);
+          if (!val[i].is_number()) return bad(where(".value"), "a number", val[i]);
+          if (!l[i].is_number_integer()) return bad(where(".left"), "an integer", l[i]);
+          PoolTreeNode node;
+          node.feature = f[i].get<std::int32_t>();
+          node.value = val[i].get<float>();
+          node.left = l[i].get<std::int32_t>();
+          m.nodes.push_back(node);
+        }
+      }
+    } else {
+      return make_error(Status::kUnexpected, at + ": unknown key \"" + k + "\"");
+    }
+  }
+  if (!have_features) return make_error(Status::kInvalidArgument, at + ": missing \"features\"");
+  if (!have_trees) return make_error(Status::kInvalidArgument, at + ": missing \"trees\"");
+  return m;
+}
+
+// A float as its shortest round-trip decimal text.
+void append_float(std::string* out, float f) {
+  char buf[32];
+  auto res = std::to_chars(buf, buf + sizeof(buf), f);
+  out->append(buf, res.ptr);
+}
+
+// The pool model as JSON text, a tree per line (the nodes of ~1000 trees would otherwise take a
+// line each), for the value of "pool_model" at the top level of a 2-space-indented object.
+std::string pool_model_text(const PoolModel& m) {
+  std::string s = "{\n    \"features\": " + std::to_string(m.features) + ",\n    \"base_margin\": ";
+  append_float(&s, m.base_margin);
+  s += ",\n    \"trees\": [";
+  for (std::size_t t = 0; t < m.tree_start.size(); ++t) {
+    const std::size_t b = static_cast<std::size_t>(m.tree_start[t]);
+    const std::size_t e = t + 1 < m.tree_start.size()
+                              ? static_cast<std::size_t>(m.tree_start[t + 1])
+                              : m.nodes.size();
+    s += t ? ",\n      " : "\n      ";
+    s += "{\"feature\": [";
+    for (std::size_t i = b; i < e; ++i) {
+      if (i > b) s += ',';
+      s += std::to_string(m.nodes[i].feature);
+    }
+    s += "], \"value\": [";
+    for (std::size_t i = b; i < e; ++i) {
+      if (i > b) s += ",";
+      append_float(&s, m.nodes[i].value);
+    }
+    s += "], \"left\": [";
+    for (std::size_t i = b; i < e; ++i) {
+      if (i > b) s += ',';
+      s += std::to_string(m.nodes[i].left);
+    }
+    s += "]}";
+  }
+  s += "\n    ]\n  }";
+  return s;
+}
+
+constexpr const char* kPoolPlaceholder = "@pool_model@";
+
 }  // namespace
 
 Expected<LocalizeConfig> parse_localize_config(const std::string& text, const std::string& source,
@@ -124,6 +242,10 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
       if (!num(c.variant_support)) return bad("a number");
     } else if (k == "variant_support_iou") {
       if (!num(c.variant_support_iou)) return bad("a number");
+    } else if (k == "pool_model") {
+      auto m = parse_pool_model(v, source);
+      if (!m) return m.error();
+      c.pool_model = std::move(*m);
     } else if (k == "variants") {
       if (!v.is_array()) return bad("an array of configuration objects");
       variants = &v;
@@ -178,6 +300,7 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
   if (variants != nullptr) {
     c.variants.clear();
     LocalizeConfig parent = c;
+    parent.pool_model = {};  // the pool's own, not inherited
     for (std::size_t i = 0; i < variants->size(); ++i) {
       const Json& v = (*variants)[i];
       const std::string at = source + ": \"variants\"[" + std::to_string(i) + "]";
@@ -257,13 +380,19 @@ Json to_json(const LocalizeConfig& c) {
   j["variant_soft"] = shortest(c.variant_soft);
   j["variant_support"] = shortest(c.variant_support);
   j["variant_support_iou"] = shortest(c.variant_support_iou);
+  if (c.pool_model.empty()) {
+    j["pool_model"] = false;
+  } else {
+    j["pool_model"] = kPoolPlaceholder;  // localize_config_to_json writes it a tree per line
+  }
   // Each variant as the fields in which it differs from this configuration.
   Json vs = Json::array();
   for (const LocalizeConfig& v : c.variants) {
     const Json vj = to_json(v);
     Json diff = Json::object();
     for (auto it = vj.begin(); it != vj.end(); ++it) {
-      if (it.key().rfind("variant", 0) == 0) continue;  // the pool's own fields
+      // The pool's own fields.
+      if (it.key().rfind("variant", 0) == 0 || it.key() == "pool_model") continue;
       if (j.at(it.key()) != it.value()) diff[it.key()] = it.value();
     }
     vs.push_back(diff);
@@ -274,6 +403,20 @@ Json to_json(const LocalizeConfig& c) {
 
 }  // namespace
 
-std::string localize_config_to_json(const LocalizeConfig& c) { return to_json(c).dump(2) + "\n"; }
+std::string localize_config_to_json(const LocalizeConfig& c, const std::string& extra) {
+  Json j = to_json(c);
+  if (!extra.empty()) {
+    const Json e = Json::parse(extra);
+    for (auto it = e.begin(); it != e.end(); ++it) j[it.key()] = it.value();
+  }
+  std::string text = j.dump(2) + "\n";
+  if (!c.pool_model.empty()) {
+    const std::string placeholder = std::string("\"") + kPoolPlaceholder + "\"";
+    const std::size_t at = text.find(placeholder);
+    if (at != std::string::npos)
+      text.replace(at, placeholder.size(), pool_model_text(c.pool_model));
+  }
+  return text;
+}
 
 }  // namespace anomnovic::component

@@ -64,12 +64,14 @@ TEST(ShippedModel, DetectAndEvalOnFreshTestScenes) {
   EXPECT_GE(ap50, kMinAp50);
   EXPECT_GE(ap, kMinAp);
 
-  // The tuner's step 3 alone (--init the shipped thresholds, --passes 0): it refits the learned
-  // score on these scenes, and the AP it reports for the config it writes is what detect + eval
-  // measure with that file (the tuner's box features and the Localizer's are the same).
+  // The tuner's steps 3-5 (--init the shipped thresholds, --passes 0): it refits the learned
+  // score, the variants and the pool model on these scenes, and the AP it reports for the config it
+  // writes is what detect + eval measure with that file (the tuner's box features and the
+  // Localizer's are the same).
   const std::string tuned = (tmp / "tuned.json").string();
   r = run_command(std::string(ANOMNOVIC_TRAIN_PATH) + " localize --mae " + model + " --set " + set +
-                  " --init " + model + "/localize.json --passes 0 --out " + tuned + " --threads 2");
+                  " --init " + model + "/localize.json --passes 0 --pool-force --out " + tuned +
+                  " --threads 2");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   nlohmann::json t;
   std::ifstream(tuned) >> t;
@@ -85,9 +87,16 @@ TEST(ShippedModel, DetectAndEvalOnFreshTestScenes) {
   ASSERT_EQ(r.exit_code, 0) << r.output;
   nlohmann::json e2;
   std::ifstream(eval2) >> e2;
-  std::printf("refitted score on the same scenes (in-sample): AP %.4f AP50 %.4f, rescore %s\n",
-              e2["stats"]["AP"].get<double>(), e2["stats"]["AP50"].get<double>(),
-              t["_tuned_on"]["rescore"].dump().c_str());
+  std::printf(
+      "refitted score on the same scenes (in-sample): AP %.4f AP50 %.4f, rescore %s, pool model "
+      "%s\n",
+      e2["stats"]["AP"].get<double>(), e2["stats"]["AP50"].get<double>(),
+      t["_tuned_on"]["rescore"].dump().c_str(), t["_tuned_on"]["pool_model"].dump().c_str());
+  // The variants and the pool model were fitted again (steps 4-5; --pool-force keeps the trees
+  // that 20 scenes are too few to prefer), so the equality below covers the trees too: the
+  // tuner's pool features and scores are the Localizer's.
+  EXPECT_TRUE(t["pool_model"].is_object()) << t["_tuned_on"].dump();
+  EXPECT_TRUE(t["_tuned_on"]["pool_model"]["kept"].get<bool>());
   EXPECT_NEAR(e2["stats"]["AP"].get<double>(), t["_tuned_on"]["AP"].get<double>(), 1e-6);
   EXPECT_NEAR(e2["stats"]["AP50"].get<double>(), t["_tuned_on"]["AP50"].get<double>(), 1e-6);
   fs::remove_all(tmp);

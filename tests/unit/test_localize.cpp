@@ -802,6 +802,163 @@ TEST(Localize, VariantsPoolTheirBoxesWithTheConfigurations) {
   EXPECT_FLOAT_EQ(pooled[1].score, b[1].score);
 }
 
+// Four pooled boxes of three members in a 200 x 100 frame: A (member 0) holds two disjoint parts
+// B and C (member 1); D (member 2) nearly repeats A and holds B and most of C.
+TEST(LocalizeScore, PoolFeaturesOfKnownBoxes) {
+  const Box boxes[4] = {box(0, 0, 100, 100, 0.8f), box(0, 0, 40, 40, 0.6f),
+                        box(60, 60, 40, 40, 0.5f), box(0, 0, 100, 90, 0.4f)};
+  const std::uint8_t member[4] = {0, 1, 1, 2};
+  std::vector<float> own(4 * kRescoreFeatures);
+  for (std::size_t i = 0; i < own.size(); ++i) own[i] = static_cast<float>(i) + 0.5f;
+  const int nf = pool_feature_count(3);
+  ASSERT_EQ(nf, kPoolOwnFeatures + kRescoreFeatures + 3);
+  std::vector<float> f(4 * nf, -7.0f);
+  ld::pool_features(boxes, member, own.data(), 4, 3, 200.0f, 100.0f, f.data());
+  auto at = [&](int i, int k) { return f[static_cast<std::size_t>(i) * nf + k]; };
+  // A: D (IoU 0.9) supports it at 0.7 and 0.5 (1 of the 2 other members); parts B and C
+  // (D is not under half its area); no container; D is the best other-member overlap; B and C
+  // are disjoint parts, so split_pair = min(0.6, 0.5).
+  EXPECT_FLOAT_EQ(at(0, 0), std::log(4.0f));
+  EXPECT_FLOAT_EQ(at(0, 1), 0.5f);
+  EXPECT_FLOAT_EQ(at(0, 2), 0.5f);
+  EXPECT_FLOAT_EQ(at(0, 3), 1.1f / 3);
+  EXPECT_FLOAT_EQ(at(0, 4), 0.6f);
+  EXPECT_FLOAT_EQ(at(0, 5), 0.0f);
+  EXPECT_FLOAT_EQ(at(0, 6), 0.0f);
+  EXPECT_FLOAT_EQ(at(0, 7), 0.4f);
+  EXPECT_FLOAT_EQ(at(0, 8), 0.5f);
+  EXPECT_FLOAT_EQ(at(0, 9), static_cast<float>(std::log(0.5 + 1e-6)));
+  EXPECT_FLOAT_EQ(at(0, 10), 0.0f);
+  // B: inside A and D (containers 0.8 and 0.4), no overlap of IoU > 0.5, no parts; both its
+  // containers split into two disjoint parts (D holds 1200 of C's 1600 pixels > 70 %).
+  EXPECT_FLOAT_EQ(at(1, 0), static_cast<float>(std::log(0.6 / 0.4)));
+  EXPECT_FLOAT_EQ(at(1, 1), 0.0f);
+  EXPECT_FLOAT_EQ(at(1, 2), 0.0f);
+  EXPECT_FLOAT_EQ(at(1, 3), 0.0f);
+  EXPECT_FLOAT_EQ(at(1, 5), 1.2f / 3);
+  EXPECT_FLOAT_EQ(at(1, 6), 0.8f);
+  EXPECT_FLOAT_EQ(at(1, 7), 0.0f);
+  EXPECT_FLOAT_EQ(at(1, 8), 0.0f);
+  EXPECT_FLOAT_EQ(at(1, 10), 0.5f);
+  EXPECT_FLOAT_EQ(at(3, 8), 0.5f);  // D's own split pair
+  EXPECT_FLOAT_EQ(at(3, 1), 0.5f);  // A supports D
+  // Every box: its own features after the pool's, then its member's indicator.
+  for (int i = 0; i < 4; ++i) {
+    for (int k = 0; k < kRescoreFeatures; ++k)
+      EXPECT_EQ(at(i, kPoolOwnFeatures + k),
+                own[static_cast<std::size_t>(i) * kRescoreFeatures + k]);
+    for (int m = 0; m < 3; ++m)
+      EXPECT_EQ(at(i, kPoolBaseFeatures + m), m == member[i] ? 1.0f : 0.0f);
+  }
+  // A single member: the support features are 0 (no other member), not a division by zero.
+  const std::uint8_t alone[4] = {0, 0, 0, 0};
+  std::vector<float> g(4 * pool_feature_count(1));
+  ld::pool_features(boxes, alone, own.data(), 4, 1, 200.0f, 100.0f, g.data());
+  EXPECT_EQ(g[1], 0.0f);
+  EXPECT_EQ(g[7], 0.0f);
+  EXPECT_FLOAT_EQ(g[3], 1.1f);  // the parts' scores over 1 member
+}
+
+// Two trees and a base margin: the walk goes left on x < threshold, right (left + 1) otherwise.
+PoolModel two_tree_model(int features, int split_feature) {
+  PoolModel m;
+  m.features = features;
+  m.base_margin = 0.1f;
+  m.tree_start = {0, 3};
+  PoolTreeNode split;
+  split.feature = split_feature, split.value = 0.5f, split.left = 1;
+  PoolTreeNode left, right, only;
+  left.value = 1.0f, right.value = -1.0f, only.value = 0.25f;
+  m.nodes = {split, left, right, only};
+  return m;
+}
+
+TEST(LocalizeScore, PoolModelScoreWalksTheTrees) {
+  const PoolModel m = two_tree_model(3, 2);
+  const float low[3] = {9, 9, 0.3f}, at[3] = {9, 9, 0.5f};
+  EXPECT_FLOAT_EQ(ld::pool_model_score(m, low), 1.0f / (1.0f + std::exp(-(0.1f + 1.0f + 0.25f))));
+  EXPECT_FLOAT_EQ(ld::pool_model_score(m, at), 1.0f / (1.0f + std::exp(-(0.1f - 1.0f + 0.25f))));
+}
+
+// The pool model replaces the pooled boxes' scores. One tree on the "member 1" indicator
+// (x < 0.5 -> leaf +1, else -1): the configuration's boxes rise, the variant's fall, so the
+// configuration's copy of the shared box is kept and the variant's own box follows, low. On the
+// "member 0" indicator the roles swap.
+TEST(Localize, PoolModelScoresThePooledBoxes) {
+  Maps m(64);
+  m.anomaly(2, 2, 10, 10, 3.0f);    // found by both members
+  m.anomaly(30, 30, 42, 40, 1.0f);  // only by the loose variant
+  LocalizeConfig strict = small_config();
+  strict.anomaly_threshold = 0.9f;
+  strict.rescore = true;  // a constant learned score: 0.5
+  LocalizeConfig loose = strict;
+  loose.anomaly_threshold = 0.6f;
+  LocalizeConfig both = strict;
+  both.variants.push_back(loose);
+  both.pool_model = two_tree_model(pool_feature_count(2), kPoolBaseFeatures + 1);
+  const float hi = 1.0f / (1.0f + std::exp(-(0.1f + 1.0f + 0.25f)));
+  const float lo = 1.0f / (1.0f + std::exp(-(0.1f - 1.0f + 0.25f)));
+  Localizer l = make(both, 64);
+  Box out[16];
+  ASSERT_EQ(l.run(m.out.data(), m.in.data(), 128, 128, out), 2);
+  EXPECT_FLOAT_EQ(out[0].score, hi);  // the configuration's shared box
+  EXPECT_FLOAT_EQ(out[0].x, 4.0f);
+  EXPECT_FLOAT_EQ(out[1].score, lo);  // the variant's own box (its shared copy is suppressed)
+  EXPECT_FLOAT_EQ(out[1].x, 60.0f);
+  both.pool_model = two_tree_model(pool_feature_count(2), kPoolBaseFeatures + 0);
+  Localizer l0 = make(both, 64);
+  ASSERT_EQ(l0.run(m.out.data(), m.in.data(), 128, 128, out), 2);
+  EXPECT_FLOAT_EQ(out[0].score, hi);  // now both of the variant's boxes, in its order
+  EXPECT_FLOAT_EQ(out[0].x, 4.0f);
+  EXPECT_FLOAT_EQ(out[1].score, hi);
+  EXPECT_FLOAT_EQ(out[1].x, 60.0f);
+  // variant_iou 1 keeps the suppressed copy too, last, with its low score.
+  both.variant_iou = 1.0f;
+  Localizer all = make(both, 64);
+  ASSERT_EQ(all.run(m.out.data(), m.in.data(), 128, 128, out), 3);
+  EXPECT_FLOAT_EQ(out[2].score, lo);
+  EXPECT_FLOAT_EQ(out[2].x, 4.0f);
+}
+
+TEST(Localize, PoolModelErrorsNameTheField) {
+  LocalizeConfig base = small_config();
+  base.rescore = true;
+  base.variants.push_back(base);
+  auto err = [](const LocalizeConfig& c) {
+    auto l = Localizer::configure(c, 32, 8);
+    return l ? std::string() : l.error().message;
+  };
+  LocalizeConfig c = base;
+  c.pool_model = two_tree_model(pool_feature_count(2) - 1, 0);
+  EXPECT_NE(err(c).find("LocalizeConfig.pool_model.features: expected " +
+                        std::to_string(pool_feature_count(2))),
+            std::string::npos)
+      << err(c);
+  c.pool_model = two_tree_model(pool_feature_count(2), pool_feature_count(2));
+  EXPECT_NE(err(c).find("pool_model.trees[0].node[0].feature"), std::string::npos) << err(c);
+  c.pool_model = two_tree_model(pool_feature_count(2), 0);
+  c.pool_model.nodes[0].left = 2;  // the right child would lie outside the tree
+  EXPECT_NE(err(c).find("pool_model.trees[0].node[0].left"), std::string::npos) << err(c);
+  c.pool_model.nodes[0].left = 0;  // a loop
+  EXPECT_NE(err(c).find("pool_model.trees[0].node[0].left"), std::string::npos) << err(c);
+  c.pool_model = two_tree_model(pool_feature_count(2), 0);
+  c.pool_model.nodes[3].value = NAN;
+  EXPECT_NE(err(c).find("pool_model.trees[1].node[0].value"), std::string::npos) << err(c);
+  c.pool_model = two_tree_model(pool_feature_count(2), 0);
+  c.pool_model.tree_start = {0, 4};  // an empty last tree
+  EXPECT_NE(err(c).find("pool_model.trees[1]"), std::string::npos) << err(c);
+  c.pool_model = two_tree_model(pool_feature_count(2), 0);
+  c.variant_support = 1.0f;
+  EXPECT_NE(err(c).find("variant_support must be 0"), std::string::npos) << err(c);
+  c.variant_support = 0.0f;
+  c.variants[0].rescore = false;
+  EXPECT_NE(err(c).find("variants[0] has none"), std::string::npos) << err(c);
+  c.variants[0].rescore = true;
+  EXPECT_EQ(err(c), "");
+  c.rescore = false;
+  EXPECT_NE(err(c).find("needs the learned score"), std::string::npos) << err(c);
+}
+
 TEST(Localize, BoxFillIsComponentOverBoxPixels) {
   Maps m(64);
   m.disc(20, 20, 6);          // 113 pixels in a 13 x 13 box
@@ -966,11 +1123,23 @@ TEST(Localize, NoHeapAllocationPerFrame) {
   pooled.variants = {v1, v2};
   pooled.variant_iou = 0.5f;
   pooled.variant_support = 1.5f;
+  // And step 12 with a pool model (its trees on a few of the pool features).
+  LocalizeConfig modelled = pooled;
+  modelled.variant_support = 0.0f;
+  modelled.variant_soft = 2.0f;
+  modelled.pool_model = two_tree_model(pool_feature_count(3), 1);
+  modelled.pool_model.nodes.push_back(modelled.pool_model.nodes[0]);
+  modelled.pool_model.nodes.back().feature = kPoolOwnFeatures + 2;  // log_area of step 11
+  modelled.pool_model.nodes.back().value = -6.0f;
+  modelled.pool_model.nodes.push_back(modelled.pool_model.nodes[1]);
+  modelled.pool_model.nodes.push_back(modelled.pool_model.nodes[2]);
+  modelled.pool_model.tree_start.push_back(4);
   Localizer l = make(cfg, s, 32);
   Localizer ls = make(split, s, 32);
   Localizer lp = make(pooled, s, 32);
+  Localizer lm = make(modelled, s, 32);
   Box boxes[32], again[32];
-  int total = 0, total_split = 0, total_pooled = 0;
+  int total = 0, total_split = 0, total_pooled = 0, total_modelled = 0;
   bool same = true;
   // Runs `loc` twice on m: the box count, and whether both runs agree bit for bit.
   auto twice = [&](Localizer& loc, const Maps& m) {
@@ -990,9 +1159,11 @@ TEST(Localize, NoHeapAllocationPerFrame) {
     total += l.run(m.out.data(), m.in.data(), 1920, 1440, boxes);
     total_split += twice(ls, m);
     total_pooled += twice(lp, m);
+    total_modelled += twice(lm, m);
   }
   EXPECT_EQ(counter.allocations(), 0u);
   EXPECT_GT(total_pooled, 40);    // the pool found boxes on every frame
+  EXPECT_GT(total_modelled, 40);  // with its learned scores too
   EXPECT_GT(total, 40);           // every frame found boxes
   EXPECT_GT(total_split, total);  // and the split found the pairs' halves
   EXPECT_TRUE(same);              // same maps -> same boxes, bit for bit

@@ -213,6 +213,85 @@ TEST(LocalizeConfigJson, VariantErrorsNameTheVariant) {
   expect_error(many + "]}", "variants (count): expected a value in [0, 32], got 33");
 }
 
+// A configuration with one variant and a two-tree pool model (2 members).
+LocalizeConfig pooled_config() {
+  LocalizeConfig c;
+  c.rescore = true;
+  c.rescore_bias = 0.25f;
+  LocalizeConfig v = c;
+  v.anomaly_threshold = 0.8f;
+  c.variants.push_back(v);
+  c.variant_soft = 2.0f;
+  c.pool_model.features = pool_feature_count(2);
+  c.pool_model.base_margin = -0.3f;
+  c.pool_model.tree_start = {0, 3};
+  PoolTreeNode split, left, right, leaf;
+  split.feature = kPoolBaseFeatures + 1, split.value = 0.1f, split.left = 1;
+  left.value = 0.7f, right.value = -1e-7f, leaf.value = 0.3333333f;
+  c.pool_model.nodes = {split, left, right, leaf};
+  return c;
+}
+
+TEST(LocalizeConfigJson, PoolModelRoundTripsATreePerLine) {
+  const LocalizeConfig c = pooled_config();
+  const std::string text = localize_config_to_json(c);
+  EXPECT_NE(text.find("\n      {\"feature\": [" + std::to_string(kPoolBaseFeatures + 1) +
+                      ",-1,-1], \"value\": [0.1,0.7,-1e-07], \"left\": [1,-1,-1]},\n"),
+            std::string::npos)
+      << text;
+  EXPECT_NE(text.find("{\"feature\": [-1], \"value\": [0.3333333], \"left\": [-1]}\n"),
+            std::string::npos)
+      << text;
+  auto back = parse_localize_config(text, "p.json");
+  ASSERT_TRUE(back) << back.error().message;
+  EXPECT_EQ(localize_config_to_json(*back), text);
+  EXPECT_EQ(back->pool_model.features, c.pool_model.features);
+  EXPECT_EQ(back->pool_model.base_margin, c.pool_model.base_margin);
+  EXPECT_EQ(back->pool_model.tree_start, c.pool_model.tree_start);
+  ASSERT_EQ(back->pool_model.nodes.size(), 4u);
+  for (std::size_t i = 0; i < 4; ++i) {
+    EXPECT_EQ(back->pool_model.nodes[i].feature, c.pool_model.nodes[i].feature);
+    EXPECT_EQ(back->pool_model.nodes[i].value, c.pool_model.nodes[i].value);  // bit for bit
+    EXPECT_EQ(back->pool_model.nodes[i].left, c.pool_model.nodes[i].left);
+  }
+  EXPECT_TRUE(back->variants[0].pool_model.empty());  // not inherited by the variants
+  // The extra keys (the tuner's provenance) come last; false turns a base's model off.
+  const std::string with = localize_config_to_json(c, R"({"_tuned_on": {"images": 3}})");
+  EXPECT_NE(with.find("\"_tuned_on\": {\n    \"images\": 3\n  }\n}"), std::string::npos) << with;
+  auto off = parse_localize_config(R"({"pool_model": false})", "o.json", c);
+  ASSERT_TRUE(off) << off.error().message;
+  EXPECT_TRUE(off->pool_model.empty());
+  EXPECT_NE(localize_config_to_json(LocalizeConfig{}).find("\"pool_model\": false"),
+            std::string::npos);
+}
+
+TEST(LocalizeConfigJson, PoolModelErrorsNameTheTreeAndNode) {
+  const std::string good = localize_config_to_json(pooled_config());
+  auto expect_error = [&](const std::string& from, const std::string& to,
+                          const std::string& needle) {
+    std::string text = good;
+    const std::size_t at = text.find(from);
+    ASSERT_NE(at, std::string::npos) << from;
+    text.replace(at, from.size(), to);
+    auto r = parse_localize_config(text, "cfg.json");
+    ASSERT_FALSE(r) << text;
+    EXPECT_NE(r.error().message.find(needle), std::string::npos) << r.error().message;
+  };
+  expect_error("\"value\": [0.1,0.7,-1e-07]", "\"value\": [0.1,0.7]",
+               "cfg.json: \"pool_model\".trees[0].value: expected an array of 3 numbers");
+  expect_error("\"left\": [1,-1,-1]", "\"left\": [1,-1,\"x\"]",
+               "\"pool_model\".trees[0].left[2]: expected an integer, got \"x\"");
+  expect_error(
+      "\"left\": [1,-1,-1]", "\"left\": [2,-1,-1]",
+      "LocalizeConfig.pool_model.trees[0].node[0].left: expected a child in (0, 2), got 2");
+  expect_error("\"base_margin\"", "\"margin\"", "\"pool_model\": unknown key \"margin\"");
+  expect_error("\"features\": " + std::to_string(pool_feature_count(2)), "\"features\": 3",
+               "pool_model.features: expected " + std::to_string(pool_feature_count(2)));
+  expect_error("\"pool_model\": {", "\"pool_model\": 1, \"x_pool\": {",
+               "\"pool_model\": expected false or an object, got number");
+  expect_error("\"variant_support\": 0", "\"variant_support\": 1", "variant_support must be 0");
+}
+
 TEST(LocalizeConfigJson, ModelDirectoryFileIsOptionalButChecked) {
   namespace fs = std::filesystem;
   const fs::path dir = fs::temp_directory_path() / ("anomnovic_lc_" + std::to_string(getpid()));

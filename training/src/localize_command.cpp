@@ -35,6 +35,7 @@
 #include "anomnovic/runtime/mae.hpp"
 #include "anomnovic/training/commands.hpp"
 #include "anomnovic/training/logistic_fit.hpp"
+#include "anomnovic/training/tree_fit.hpp"
 
 namespace anomnovic::training {
 
@@ -220,38 +221,59 @@ ScoredBoxes score_boxes(const RescoreData& d, const std::vector<char> fold[2], d
   return sb;
 }
 
+// One image's pool as the Localizer builds it in step 12: each member's emitted boxes with their
+// cross-validation scores, in member order, with the member index, the box's step-11 features
+// (kRescoreFeatures each) and its soft label.
+struct Pool {
+  std::vector<component::Box> boxes;
+  std::vector<std::uint8_t> member;
+  std::vector<float> features;
+  std::vector<double> label;
+};
+
+void build_pool(const std::vector<const ScoredBoxes*>& members, std::size_t k, Pool* p) {
+  p->boxes.clear(), p->member.clear(), p->features.clear(), p->label.clear();
+  for (std::size_t m = 0; m < members.size(); ++m) {
+    const RescoreData& d = *members[m]->data;
+    for (std::size_t i : members[m]->emitted[k]) {
+      const auto& bb = d.dets[i].bbox;
+      component::Box b;
+      b.x = static_cast<float>(bb[0]), b.y = static_cast<float>(bb[1]);
+      b.w = static_cast<float>(bb[2]), b.h = static_cast<float>(bb[3]);
+      b.score = members[m]->cv[i];
+      p->boxes.push_back(b);
+      p->member.push_back(static_cast<std::uint8_t>(m));
+      const float* f = d.features.data() + i * component::kRescoreFeatures;
+      p->features.insert(p->features.end(), f, f + component::kRescoreFeatures);
+      p->label.push_back(d.label[i]);
+    }
+  }
+}
+
 // Step 12 as the Localizer runs it, on the cross-validation scores of `members` (the first is
 // the configuration itself): per image, each member's emitted boxes, pooled in member order, the
-// agreement term of pool_cfg applied and deduplicated by localize_detail::pool_nms. Returns the
-// mean over the two halves of the pooled boxes' AP + AP50.
+// agreement term of pool_cfg applied (or, with pool_scores, the pooled boxes' scores replaced by
+// (*pool_scores)[image], as a pool model does) and deduplicated by localize_detail::pool_nms.
+// Returns the mean over the two halves of the pooled boxes' AP + AP50.
 double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members,
                            const LocalizeConfig& pool_cfg, const std::vector<char> fold[2],
-                           const std::vector<Cached>& cache, const component::CocoGroundTruth& gt) {
+                           const std::vector<Cached>& cache, const component::CocoGroundTruth& gt,
+                           const std::vector<std::vector<float>>* pool_scores = nullptr) {
   constexpr int kCap = 100;
   double objective = 0.0;
-  std::vector<component::Box> pool;
-  std::vector<std::uint8_t> member;
+  Pool p;
+  std::vector<component::Box>& pool = p.boxes;
+  std::vector<std::uint8_t>& member = p.member;
   for (int h = 0; h < 2; ++h) {
     RescoreData pooled;
     std::vector<char> all_of_h(cache.size(), 0);
     for (std::size_t k = 0; k < cache.size(); ++k) {
       if (!fold[h][k]) continue;
       all_of_h[k] = 1;
-      pool.clear();
-      member.clear();
-      for (std::size_t m = 0; m < members.size(); ++m) {
-        const RescoreData& d = *members[m]->data;
-        for (std::size_t i : members[m]->emitted[k]) {
-          const auto& bb = d.dets[i].bbox;
-          component::Box b;
-          b.x = static_cast<float>(bb[0]), b.y = static_cast<float>(bb[1]);
-          b.w = static_cast<float>(bb[2]), b.h = static_cast<float>(bb[3]);
-          b.score = members[m]->cv[i];
-          pool.push_back(b);
-          member.push_back(static_cast<std::uint8_t>(m));
-        }
-      }
-      if (pool_cfg.variant_support > 0.0f) {
+      build_pool(members, k, &p);
+      if (pool_scores) {
+        for (std::size_t i = 0; i < pool.size(); ++i) pool[i].score = (*pool_scores)[k][i];
+      } else if (pool_cfg.variant_support > 0.0f) {
         component::localize_detail::pool_support(
             pool.data(), member.data(), static_cast<int>(pool.size()),
             static_cast<int>(members.size()), pool_cfg.variant_support_iou,
@@ -287,6 +309,9 @@ int localize_main(int argc, char** argv) {
   double rescore_l2 = 1.0;
   int max_variants = 8;
   double variant_min_gain = 0.003;
+  bool pool_model = true, pool_force = false;
+  std::vector<int> pool_depths = {4, 6};
+  int pool_rounds = TreeFitParams{}.rounds;
   component::RuntimeOptions rt_opts;
   app.add_option("--mae", mae_dir, "MAE model directory")->required();
   app.add_option("--set", set_dir,
@@ -321,6 +346,20 @@ int localize_main(int argc, char** argv) {
   app.add_option("--variant-min-gain", variant_min_gain,
                  "add a variant only if it raises the cross-validated AP + AP50 by more than this")
       ->capture_default_str();
+  app.add_flag("--pool-model,!--no-pool-model", pool_model,
+               "fit the learned pool score (LocalizeConfig::pool_model, boosted trees) after the "
+               "variants; kept only if it raises the pooled cross-validated AP + AP50")
+      ->capture_default_str();
+  app.add_flag("--pool-force", pool_force,
+               "keep the pool model even where the cross-validation prefers the agreement term "
+               "(small sets, tests)");
+  app.add_option("--pool-depths", pool_depths,
+                 "tree depths the pool model's cross-validation chooses from")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 12));
+  app.add_option("--pool-rounds", pool_rounds, "trees in the pool model")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 5000));
   component::add_runtime_options(&app, &rt_opts);
   try {
     app.parse(argc, argv);
@@ -342,6 +381,7 @@ int localize_main(int argc, char** argv) {
     start.variant_support = LocalizeConfig{}.variant_support;
     start.variant_support_iou = LocalizeConfig{}.variant_support_iou;
     start.variant_soft = LocalizeConfig{}.variant_soft;
+    start.pool_model = {};
     if (app.count("--shifts") == 0) shifts = start.mae_shifts;
     if (app.count("--zoom") == 0) zoom = start.mae_zoom;
   }
@@ -546,6 +586,7 @@ int localize_main(int argc, char** argv) {
   // with its own learned score. Greedy forward selection: add the candidate that raises the
   // pooled boxes' cross-validated AP + AP50 most, while it does.
   nlohmann::ordered_json variants_info = nullptr;
+  nlohmann::ordered_json pool_info = nullptr;
   if (best.rescore && max_variants > 0) {
     struct Candidate {
       std::string name;
@@ -699,6 +740,118 @@ int localize_main(int argc, char** argv) {
     // the pool again.
     const std::size_t before_regrow = chosen.size();
     if (best.variant_soft > 0.0f) grow();
+    // 5. The learned pool score (LocalizeConfig::pool_model): boosted trees over every pooled
+    // box's pool_features(), built from the members' cross-validation scores (stacking: the
+    // trees see the scores a box gets on images its member's score was not fitted on). Fitted on
+    // one half of the images and scored on the other (each tree depth of --pool-depths); kept
+    // if it beats the agreement term's pooled objective, then soft-NMS is chosen again and the
+    // trees are refitted on all images.
+    if (pool_model && !chosen.empty()) {
+      const int nm = static_cast<int>(members.size());
+      const int nf = component::pool_feature_count(nm);
+      std::vector<std::vector<float>> rows(cache.size());
+      std::vector<std::vector<double>> labels(cache.size());
+      std::vector<float> fscratch;
+      Pool pl;
+      std::size_t total = 0;
+      for (std::size_t k = 0; k < cache.size(); ++k) {
+        build_pool(members, k, &pl);
+        const int n = static_cast<int>(pl.boxes.size());
+        rows[k].resize(static_cast<std::size_t>(n) * nf);
+        component::localize_detail::pool_features(
+            pl.boxes.data(), pl.member.data(), pl.features.data(), n, nm,
+            static_cast<float>(cache[k].width), static_cast<float>(cache[k].height),
+            rows[k].data());
+        labels[k] = pl.label;
+        total += pl.label.size();
+      }
+      auto gather = [&](const std::vector<char>& in, std::vector<float>* x,
+                        std::vector<double>* y) {
+        x->clear(), y->clear();
+        for (std::size_t k = 0; k < cache.size(); ++k) {
+          if (!in[k]) continue;
+          x->insert(x->end(), rows[k].begin(), rows[k].end());
+          y->insert(y->end(), labels[k].begin(), labels[k].end());
+        }
+      };
+      auto predict = [&](const component::PoolModel& m, std::size_t k, std::vector<float>* scores) {
+        scores->resize(labels[k].size());
+        for (std::size_t i = 0; i < scores->size(); ++i)
+          (*scores)[i] = component::localize_detail::pool_model_score(
+              m, rows[k].data() + i * static_cast<std::size_t>(nf));
+      };
+      LocalizeConfig trial = best;
+      trial.variant_support = 0.0f;
+      double pick_obj = -1.0;
+      int pick_depth = 0;
+      std::vector<std::vector<float>> pick_scores;
+      const auto tp = std::chrono::steady_clock::now();
+      for (int depth : pool_depths) {
+        TreeFitParams params;
+        params.rounds = pool_rounds;
+        params.max_depth = depth;
+        std::vector<std::vector<float>> scores(cache.size());
+        for (int h = 0; h < 2; ++h) {
+          std::vector<float> x;
+          std::vector<double> y;
+          gather(fold[1 - h], &x, &y);
+          auto m = fit_trees(x, nf, y, params);
+          if (!m) {
+            std::fprintf(stderr, "%s: pool model: %s\n", tag, m.error().message.c_str());
+            return 1;
+          }
+          for (std::size_t k = 0; k < cache.size(); ++k)
+            if (fold[h][k]) predict(*m, k, &scores[k]);
+        }
+        const double obj = pooled_cv_objective(members, trial, fold, cache, *gt, &scores);
+        std::fprintf(stderr, "%s: pool model: depth %d, %d trees -> pooled 2-fold AP + AP50 %.4f\n",
+                     tag, depth, pool_rounds, obj);
+        if (obj > pick_obj) pick_obj = obj, pick_depth = depth, pick_scores = std::move(scores);
+      }
+      const double before_pool = current;
+      const bool keep = pool_force || pick_obj > current + 1e-9;
+      if (keep) {
+        current = pick_obj;
+        for (double p : {0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0}) {
+          for (double iou : {0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.65, 0.7}) {
+            if (p == 0.0 && iou < 0.4) continue;  // greedy NMS at low IoU loses neighbours
+            LocalizeConfig t2 = trial;
+            t2.variant_soft = float(p), t2.variant_iou = float(iou);
+            const double obj = pooled_cv_objective(members, t2, fold, cache, *gt, &pick_scores);
+            if (obj > current + 1e-9) trial = t2, current = obj;
+          }
+        }
+        TreeFitParams params;
+        params.rounds = pool_rounds;
+        params.max_depth = pick_depth;
+        std::vector<float> x;
+        std::vector<double> y;
+        gather(std::vector<char>(cache.size(), 1), &x, &y);
+        auto m = fit_trees(x, nf, y, params);
+        if (!m) {
+          std::fprintf(stderr, "%s: pool model: %s\n", tag, m.error().message.c_str());
+          return 1;
+        }
+        best = trial;
+        best.pool_model = std::move(*m);
+      }
+      const double pool_s =
+          std::chrono::duration<double>(std::chrono::steady_clock::now() - tp).count();
+      std::fprintf(stderr,
+                   "%s: pool model: %zu boxes, pooled 2-fold AP + AP50 %.4f -> %.4f (depth %d, "
+                   "soft-NMS power %g at IoU %g): %s (%.0f s)\n",
+                   tag, total, before_pool, current, pick_depth, best.variant_soft,
+                   best.variant_iou, keep ? "kept" : "not kept", pool_s);
+      pool_info = {{"boxes", total},
+                   {"features", nf},
+                   {"trees", pool_rounds},
+                   {"max_depth", pick_depth},
+                   {"eta", TreeFitParams{}.eta},
+                   {"cv_objective_before", before_pool},
+                   {"cv_objective_trees", pick_obj},
+                   {"cv_objective_after", current},
+                   {"kept", keep}};
+    }
     nlohmann::ordered_json names = nlohmann::ordered_json::array();
     for (std::size_t c : chosen) {
       LocalizeConfig v = cands[c].cfg;
@@ -726,8 +879,7 @@ int localize_main(int argc, char** argv) {
                      {"chosen", names}};
   }
 
-  nlohmann::ordered_json j =
-      nlohmann::ordered_json::parse(component::localize_config_to_json(best));
+  nlohmann::ordered_json j;
   j["_tuned_on"] = {{"set", fs::path(set_dir).filename().string()},
                     {"images", cache.size()},
                     {"annotations", gt->annotations.size()},
@@ -735,10 +887,11 @@ int localize_main(int argc, char** argv) {
                     {"AP50", best_score.ap50},
                     {"rescore", rescore_info},
                     {"variants", variants_info},
+                    {"pool_model", pool_info},
                     {"tool", "anomnovic-train localize"}};
   {
     std::ofstream f(out);
-    f << j.dump(2) << "\n";
+    f << component::localize_config_to_json(best, j.dump());
     if (!f) {
       std::fprintf(stderr, "%s: cannot write %s\n", tag, out.c_str());
       return 1;

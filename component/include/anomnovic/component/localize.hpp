@@ -48,7 +48,10 @@
 //     configuration and of its variants are pooled, sorted by score (stable: this configuration
 //     first, then the variants in order) and deduplicated by greedy NMS (box IoU > variant_iou
 //     with a kept box drops a box; with variant_soft p > 0 its score is multiplied by
-//     (1 - IoU)^p instead, soft-NMS), then cut to max_detections and min_score.
+//     (1 - IoU)^p instead, soft-NMS), then cut to max_detections and min_score. With a pool
+//     model, every pooled box's score is first replaced by the model's score of its
+//     pool_features() (its score, how the other members' boxes overlap, contain or split it, its
+//     own step-11 features and its member), boosted trees that `anomnovic-train localize` fits.
 #pragma once
 
 #include <cstdint>
@@ -99,6 +102,35 @@ inline constexpr const char* kRescoreFeatureNames[] = {
     "recon_in", "recon_ring", "table_ring"};
 inline constexpr int kRescoreFeatures =
     static_cast<int>(sizeof(kRescoreFeatureNames) / sizeof(kRescoreFeatureNames[0]));
+
+// Step 12's pool model (ours, not in the paper): a boosted tree ensemble (fitted by
+// `anomnovic-train localize` with XGBoost and stored in the JSON) that scores each pooled box from
+// its pool_features(). A tree is a flat node array, the root first; a split node sends a feature
+// value x to its left child if x < value, else to left + 1; a leaf carries its value. The score
+// is sigmoid(base_margin + the sum of the leaves reached, in tree order, in float).
+struct PoolTreeNode {
+  std::int32_t feature = -1;  // the split's feature index, or -1 for a leaf
+  float value = 0.0f;         // the split threshold, or the leaf's value
+  std::int32_t left = -1;     // the left child's index in the tree (right = left + 1); leaf: -1
+};
+struct PoolModel {
+  int features = 0;  // the feature count it was fitted on: pool_feature_count(members)
+  float base_margin = 0.0f;
+  std::vector<std::int32_t> tree_start;  // per tree: the index of its root in nodes
+  std::vector<PoolTreeNode> nodes;       // every tree's nodes, tree after tree
+  bool empty() const noexcept { return tree_start.empty(); }
+};
+
+// The pool model's box features, in this order (pool_features() computes them): 11 of the pool,
+// then the box's own kRescoreFeatures (as its member's step 11 saw them), then one indicator per
+// pool member.
+inline constexpr const char* kPoolFeatureNames[] = {
+    "score_logit",    "support_07", "support_05", "parts_sum", "parts_max", "containers_sum",
+    "containers_max", "agree_max",  "split_pair", "log_area",  "in_split"};
+inline constexpr int kPoolOwnFeatures =
+    static_cast<int>(sizeof(kPoolFeatureNames) / sizeof(kPoolFeatureNames[0]));
+inline constexpr int kPoolBaseFeatures = kPoolOwnFeatures + kRescoreFeatures;
+constexpr int pool_feature_count(int members) noexcept { return kPoolBaseFeatures + members; }
 
 // Every value is unknown upstream ([?] in models.md §3.4); the defaults are starting points to be
 // tuned on a trained model (docs/localization.md).
@@ -165,6 +197,11 @@ struct LocalizeConfig {
   // the highest-scored of the rest. Alternatives to a kept box then rank low instead of vanishing,
   // which pays at the high COCO IoU thresholds.
   float variant_soft = 0.0f;
+  // Step 12's learned pool score: empty = off. Otherwise every pooled box's score becomes
+  // pool_model_score() of its pool_features() before the NMS (in place of the agreement term,
+  // which must then be 0). Needs the learned score (rescore) here and in every variant, and
+  // features == pool_feature_count(1 + variants.size()).
+  PoolModel pool_model;
 };
 inline constexpr int kMaxVariants = 32;
 
@@ -254,7 +291,6 @@ class Localizer {
   std::vector<Cand> cands_;
   std::vector<std::uint8_t> drop_;
   std::vector<Box> boxes_;           // step 10: every surviving box in frame pixels
-  std::vector<float> features_;      // step 11: kRescoreFeatures per box
   std::vector<Localizer> variants_;  // step 12
   std::vector<float> anom_sig_;      // sigmoid(anomaly logit) on every pixel
   std::vector<float> recon_l1_;      // sum_c w_c |Î_c - I_c| on every pixel
@@ -264,6 +300,14 @@ class Localizer {
   std::vector<double> sat_;
   std::vector<Box> pooled_;                  // step 12: (1 + variants) * max_detections boxes
   std::vector<std::uint8_t> pooled_member_;  // step 12: which member each pooled box came from
+  // Step 11: the features of every survivor (kRescoreFeatures per box, in step-10 order), the
+  // survivors' order by the new score and a copy of the boxes for the reordering; box_features_
+  // then holds the features of boxes_[i] at row i (read by the pool model).
+  std::vector<float> step_features_, box_features_;
+  std::vector<std::int32_t> order_;
+  std::vector<Box> box_copy_;
+  // Step 12 with a pool model: the pooled boxes' kRescoreFeatures and pool_features() rows.
+  std::vector<float> pooled_features_, pool_features_;
 };
 
 // Building blocks (exposed for tests; all no-alloc, buffers supplied by the caller).
@@ -316,6 +360,22 @@ int pool_nms(Box* boxes, int n, float iou, int max_keep, float min_score,
 // the number of other members with a box of box IoU > iou with it (s clamped to [1e-6, 1 - 1e-6]).
 void pool_support(Box* boxes, const std::uint8_t* member, int n, int members, float iou,
                   float weight) noexcept;
+
+// Step 12's pool features of boxes[0, n) (a frame's pool before the NMS: scores from step 11,
+// member[i] in [0, members), member_features[i * kRescoreFeatures] the box's step-11 features),
+// written to out[i * pool_feature_count(members)], kPoolFeatureNames order: the logit of the
+// score (clamped to [1e-6, 1 - 1e-6]); the number of other members with a box of IoU > 0.7,
+// then > 0.5, with it, over max(members - 1, 1); over the boxes j that are its parts (> 70 % of
+// j inside it and j under half its area): the sum of their scores over members and the highest;
+// the same over the boxes it is a part of (its containers); the highest score of an other
+// member's box with IoU > 0.5; split_pair, the highest min(s_j, s_k) over two of its parts with
+// scores > 0.2 (the first 32 such in pool order) whose IoU is < 0.05; ln(area / frame area +
+// 1e-6); in_split, the highest split_pair of its containers; its member features; and 1 at
+// kPoolBaseFeatures + member[i] (0 at the other members). O(n^2), no allocation.
+void pool_features(const Box* boxes, const std::uint8_t* member, const float* member_features,
+                   int n, int members, float frame_w, float frame_h, float* out) noexcept;
+// sigmoid(base_margin + the leaves model's trees reach for f, summed in float in tree order).
+float pool_model_score(const PoolModel& model, const float* f) noexcept;
 
 }  // namespace localize_detail
 

@@ -9,6 +9,9 @@
 // Keys starting with "_" are ignored (comments, provenance such as "_tuned_on"). "variants" is an
 // array of objects, each holding the fields in which a variant differs from the file's own
 // configuration (the others are inherited, whatever the key order); it is written that way too.
+// "pool_model" is false or the tree ensemble {"features": F, "base_margin": b, "trees":
+// [{"feature":
+// [...], "value": [...], "left": [...]}, ...]} (LocalizeConfig::pool_model).
 #pragma once
 
 #include <string>
@@ -28,7 +31,9 @@ runtime::Expected<LocalizeConfig> load_localize_config(const std::string& path,
 // `anomnovic-train localize`), else LocalizeConfig{}. A present but bad file is an error.
 runtime::Expected<LocalizeConfig> model_localize_config(const std::string& model_dir);
 
-// Every field, in declaration order (pretty-printed, 2-space indent, trailing newline).
-std::string localize_config_to_json(const LocalizeConfig& cfg);
+// Every field, in declaration order (pretty-printed, 2-space indent, trailing newline; the pool
+// model's trees a line each), then the keys of `extra` (a JSON object's text, e.g. the tuner's
+// "_tuned_on" provenance; must parse).
+std::string localize_config_to_json(const LocalizeConfig& cfg, const std::string& extra = {});
 
 }  // namespace anomnovic::component
