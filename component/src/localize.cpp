@@ -41,6 +41,12 @@ Overlap overlap(const Box& b, double area_b, const Box& c) noexcept {
   return {inter, area, uni > 0.0 ? inter / uni : 0.0};
 }
 
+// A box of area `part` with `inter` of it inside one of area `whole` is a part of it: more than
+// 70 % of it inside, and under half the whole's area (step 12's pool features).
+bool is_part(double inter, double part, double whole) noexcept {
+  return part > 0.0 && inter > 0.7 * part && part < 0.5 * whole;
+}
+
 // Box IoU > iou (false for two empty boxes).
 bool iou_above(const Box& b, const Box& c, float iou) noexcept { return box_iou(b, c) > iou; }
 
@@ -280,13 +286,11 @@ void pool_features(const Box* boxes, const std::uint8_t* member, const float* me
           agree = std::max(agree, sj);
         }
       }
-      if (carea > 0.0 && inter > 0.7 * carea && carea < 0.5 * area) {
+      if (is_part(inter, carea, area)) {
         parts_sum += sj, parts_max = std::max(parts_max, sj);
         if (sj > 0.2 && np < kMaxParts) parts[np++] = j;
       }
-      if (area > 0.0 && inter > 0.7 * area && area < 0.5 * carea) {
-        cont_sum += sj, cont_max = std::max(cont_max, sj);
-      }
+      if (is_part(inter, area, carea)) cont_sum += sj, cont_max = std::max(cont_max, sj);
     }
     double split = 0.0;
     for (int u = 0; u < np; ++u) {
@@ -319,8 +323,8 @@ void pool_features(const Box* boxes, const std::uint8_t* member, const float* me
     float in_split = 0.0f;
     for (int j = 0; j < n; ++j) {
       if (j == i) continue;
-      const double carea = box_area(boxes[j]);
-      if (area > 0.0 && box_intersection(boxes[i], boxes[j]) > 0.7 * area && area < 0.5 * carea)
+      const Overlap o = overlap(boxes[i], area, boxes[j]);
+      if (is_part(o.inter, area, o.area))
         in_split = std::max(in_split, out[static_cast<std::size_t>(j) * nf + 8]);
     }
     out[static_cast<std::size_t>(i) * nf + 10] = in_split;
@@ -415,8 +419,7 @@ runtime::Result check_pool_model(const LocalizeConfig& cfg) {
   for (std::size_t t = 0; t < m.tree_start.size(); ++t) {
     const std::string at = ".trees[" + std::to_string(t) + "]";
     const std::size_t begin = static_cast<std::size_t>(m.tree_start[t]);
-    const std::size_t end =
-        t + 1 < m.tree_start.size() ? static_cast<std::size_t>(m.tree_start[t + 1]) : total;
+    const std::size_t end = m.tree_end(t);
     if (m.tree_start[t] < 0 || begin >= end || end > total || (t == 0 && begin != 0)) {
       return pool_error(at + ": expected a non-empty node range in order, got start " +
                         std::to_string(m.tree_start[t]) + " of " + std::to_string(total) +
@@ -425,16 +428,19 @@ runtime::Result check_pool_model(const LocalizeConfig& cfg) {
     const long long size = static_cast<long long>(end - begin);
     for (long long i = 0; i < size; ++i) {
       const PoolTreeNode& node = m.nodes[begin + static_cast<std::size_t>(i)];
-      const std::string nat = at + ".node[" + std::to_string(i) + "]";
-      if (!std::isfinite(node.value)) return pool_error(nat + ".value: expected a finite value");
+      auto bad = [&](const char* what, const std::string& expected) {
+        return pool_error(at + ".node[" + std::to_string(i) + "]." + what + ": expected " +
+                          expected);
+      };
+      if (!std::isfinite(node.value)) return bad("value", "a finite value");
       if (node.feature == -1) continue;
       if (node.feature < 0 || node.feature >= m.features) {
-        return pool_error(nat + ".feature: expected -1 or [0, " + std::to_string(m.features) +
-                          "), got " + std::to_string(node.feature));
+        return bad("feature", "-1 or [0, " + std::to_string(m.features) + "), got " +
+                                  std::to_string(node.feature));
       }
       if (node.left <= i || node.left + 1 >= size) {
-        return pool_error(nat + ".left: expected a child in (" + std::to_string(i) + ", " +
-                          std::to_string(size - 1) + "), got " + std::to_string(node.left));
+        return bad("left", "a child in (" + std::to_string(i) + ", " + std::to_string(size - 1) +
+                               "), got " + std::to_string(node.left));
       }
     }
   }
@@ -568,7 +574,6 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   l.boxes_.assign(2 * mc, Box{});
   if (cfg.rescore) {
     l.step_features_.assign(2 * mc * kRescoreFeatures, 0.0f);
-    l.box_features_.assign(2 * mc * kRescoreFeatures, 0.0f);
     l.order_.assign(2 * mc, 0);
     l.box_copy_.assign(2 * mc, Box{});
   }
@@ -816,9 +821,11 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
   auto add = [&](const Localizer& m, int count, std::uint8_t index) {
     std::copy_n(m.boxes_.data(), count, pooled_.data() + n);
     std::fill_n(pooled_member_.data() + n, count, index);
-    if (pool_model) {
-      std::copy_n(m.box_features_.data(), static_cast<std::size_t>(count) * kRescoreFeatures,
-                  pooled_features_.data() + static_cast<std::size_t>(n) * kRescoreFeatures);
+    for (int r = 0; pool_model && r < count; ++r) {
+      std::copy_n(
+          m.step_features_.data() + static_cast<std::size_t>(m.order_[r]) * kRescoreFeatures,
+          kRescoreFeatures,
+          pooled_features_.data() + static_cast<std::size_t>(n + r) * kRescoreFeatures);
     }
     n += count;
   };
@@ -1027,7 +1034,7 @@ int Localizer::run_steps(const float* mae_out, const float* mae_in, int frame_w,
       cands_[i].score = localize_detail::rescore_score(cfg_.rescore_weight, cfg_.rescore_bias, f);
     }
     // min_score applies to the final score; the survivors are ordered by it, stable (insertion
-    // sort of their indices, as sort_by_score does), and their features follow them.
+    // sort of their indices, as sort_by_score does; order_ keeps the map to their features).
     int kept = 0;
     for (int i = 0; i < nb; ++i) {
       if (cands_[i].score < cfg_.min_score) continue;
@@ -1041,8 +1048,6 @@ int Localizer::run_steps(const float* mae_out, const float* mae_in, int frame_w,
       const std::size_t i = static_cast<std::size_t>(order_[r]);
       boxes_[r] = box_copy_[i];
       boxes_[r].score = cands_[i].score;
-      std::copy_n(step_features_.data() + i * K, K,
-                  box_features_.data() + static_cast<std::size_t>(r) * K);
     }
     nb = kept;
   }

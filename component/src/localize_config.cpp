@@ -120,9 +120,7 @@ std::string pool_model_text(const PoolModel& m) {
   s += ",\n    \"trees\": [";
   for (std::size_t t = 0; t < m.tree_start.size(); ++t) {
     const std::size_t b = static_cast<std::size_t>(m.tree_start[t]);
-    const std::size_t e = t + 1 < m.tree_start.size()
-                              ? static_cast<std::size_t>(m.tree_start[t + 1])
-                              : m.nodes.size();
+    const std::size_t e = m.tree_end(t);
     s += t ? ",\n      " : "\n      ";
     s += "{\"feature\": [";
     for (std::size_t i = b; i < e; ++i) {

@@ -765,14 +765,21 @@ int localize_main(int argc, char** argv) {
         labels[k] = pl.label;
         total += pl.label.size();
       }
-      auto gather = [&](const std::vector<char>& in, std::vector<float>* x,
-                        std::vector<double>* y) {
-        x->clear(), y->clear();
+      // The trees of `depth` fitted on the rows of the images with in[image].
+      auto fit_on = [&](const std::vector<char>& in, int depth) {
+        std::vector<float> x;
+        std::vector<double> y;
         for (std::size_t k = 0; k < cache.size(); ++k) {
           if (!in[k]) continue;
-          x->insert(x->end(), rows[k].begin(), rows[k].end());
-          y->insert(y->end(), labels[k].begin(), labels[k].end());
+          x.insert(x.end(), rows[k].begin(), rows[k].end());
+          y.insert(y.end(), labels[k].begin(), labels[k].end());
         }
+        TreeFitParams params;
+        params.rounds = pool_rounds;
+        params.max_depth = depth;
+        auto m = fit_trees(x, nf, y, params);
+        if (!m) std::fprintf(stderr, "%s: pool model: %s\n", tag, m.error().message.c_str());
+        return m;
       };
       auto predict = [&](const component::PoolModel& m, std::size_t k, std::vector<float>* scores) {
         scores->resize(labels[k].size());
@@ -787,19 +794,10 @@ int localize_main(int argc, char** argv) {
       std::vector<std::vector<float>> pick_scores;
       const auto tp = std::chrono::steady_clock::now();
       for (int depth : pool_depths) {
-        TreeFitParams params;
-        params.rounds = pool_rounds;
-        params.max_depth = depth;
         std::vector<std::vector<float>> scores(cache.size());
         for (int h = 0; h < 2; ++h) {
-          std::vector<float> x;
-          std::vector<double> y;
-          gather(fold[1 - h], &x, &y);
-          auto m = fit_trees(x, nf, y, params);
-          if (!m) {
-            std::fprintf(stderr, "%s: pool model: %s\n", tag, m.error().message.c_str());
-            return 1;
-          }
+          auto m = fit_on(fold[1 - h], depth);
+          if (!m) return 1;
           for (std::size_t k = 0; k < cache.size(); ++k)
             if (fold[h][k]) predict(*m, k, &scores[k]);
         }
@@ -821,17 +819,8 @@ int localize_main(int argc, char** argv) {
             if (obj > current + 1e-9) trial = t2, current = obj;
           }
         }
-        TreeFitParams params;
-        params.rounds = pool_rounds;
-        params.max_depth = pick_depth;
-        std::vector<float> x;
-        std::vector<double> y;
-        gather(std::vector<char>(cache.size(), 1), &x, &y);
-        auto m = fit_trees(x, nf, y, params);
-        if (!m) {
-          std::fprintf(stderr, "%s: pool model: %s\n", tag, m.error().message.c_str());
-          return 1;
-        }
+        auto m = fit_on(std::vector<char>(cache.size(), 1), pick_depth);
+        if (!m) return 1;
         best = trial;
         best.pool_model = std::move(*m);
       }

@@ -119,6 +119,10 @@ struct PoolModel {
   std::vector<std::int32_t> tree_start;  // per tree: the index of its root in nodes
   std::vector<PoolTreeNode> nodes;       // every tree's nodes, tree after tree
   bool empty() const noexcept { return tree_start.empty(); }
+  // One past tree t's last node in nodes.
+  std::size_t tree_end(std::size_t t) const noexcept {
+    return t + 1 < tree_start.size() ? static_cast<std::size_t>(tree_start[t + 1]) : nodes.size();
+  }
 };
 
 // The pool model's box features, in this order (pool_features() computes them): 11 of the pool,
@@ -301,9 +305,9 @@ class Localizer {
   std::vector<Box> pooled_;                  // step 12: (1 + variants) * max_detections boxes
   std::vector<std::uint8_t> pooled_member_;  // step 12: which member each pooled box came from
   // Step 11: the features of every survivor (kRescoreFeatures per box, in step-10 order), the
-  // survivors' order by the new score and a copy of the boxes for the reordering; box_features_
-  // then holds the features of boxes_[i] at row i (read by the pool model).
-  std::vector<float> step_features_, box_features_;
+  // survivors' order by the new score (boxes_[r]'s features are row order_[r]) and a copy of
+  // the boxes for the reordering.
+  std::vector<float> step_features_;
   std::vector<std::int32_t> order_;
   std::vector<Box> box_copy_;
   // Step 12 with a pool model: the pooled boxes' kRescoreFeatures and pool_features() rows.
