@@ -331,7 +331,8 @@ void pool_features(const Box* boxes, const std::uint8_t* member, const float* me
   }
 }
 
-float pool_model_score(const PoolModel& model, const float* f) noexcept {
+namespace {
+float tree_sum(const PoolModel& model, const float* f) noexcept {
   const std::size_t trees = model.tree_start.size();
   const PoolTreeNode* nodes = model.nodes.data();
   float sum = 0.0f;
@@ -341,8 +342,91 @@ float pool_model_score(const PoolModel& model, const float* f) noexcept {
     while (node->feature >= 0) node = tree + node->left + (f[node->feature] < node->value ? 0 : 1);
     sum += node->value;
   }
-  const double z = static_cast<double>(model.base_margin) + sum;
+  return sum;
+}
+}  // namespace
+
+float tree_margin(const PoolModel& model, const float* f) noexcept {
+  return model.base_margin + tree_sum(model, f);
+}
+
+float pool_model_score(const PoolModel& model, const float* f) noexcept {
+  const double z = static_cast<double>(model.base_margin) + tree_sum(model, f);
   return static_cast<float>(1.0 / (1.0 + std::exp(-z)));
+}
+
+void edge_features(const double* sat, std::size_t stride, int size, const Box& b, float frame_w,
+                   float frame_h, float inv_scale, float* out) noexcept {
+  const double kx = size / std::max(1.0, static_cast<double>(frame_w));
+  const double ky = size / std::max(1.0, static_cast<double>(frame_h));
+  const double x0 = b.x * kx, x1 = (b.x + b.w) * kx, y0 = b.y * ky, y1 = (b.y + b.h) * ky;
+  const double w = x1 - x0, h = y1 - y0;
+  // The box's extent along a side, in whole map pixels (at least one), clipped to the map.
+  auto span = [size](double a, double z, int* lo, int* hi) {
+    *lo = std::clamp(static_cast<int>(std::lround(a)), 0, size - 1);
+    *hi = std::clamp(static_cast<int>(std::lround(z)), *lo + 1, size);
+  };
+  int ry0, ry1, rx0, rx1;
+  span(y0, y1, &ry0, &ry1);
+  span(x0, x1, &rx0, &rx1);
+  const double depth_x = 0.1 * w, depth_y = 0.1 * h;
+  float* o = out;
+  for (int side = 0; side < 4; ++side) {
+    for (int k = 0; k < kEdgeStrips; ++k) {
+      const double off = kEdgeStripOffsets[k];
+      // The strip [a, a + depth) across the side, inward from the edge.
+      double a;
+      const bool vertical = side == 0 || side == 2;  // left / right: a column strip
+      const double depth = vertical ? depth_x : depth_y;
+      switch (side) {
+        case 0:
+          a = x0 + off * w;
+          break;
+        case 1:
+          a = y0 + off * h;
+          break;
+        case 2:
+          a = x1 - off * w - depth;
+          break;
+        default:
+          a = y1 - off * h - depth;
+          break;
+      }
+      int lo = static_cast<int>(std::lround(a));
+      int hi = std::max(lo + 1, static_cast<int>(std::lround(a + depth)));
+      lo = std::max(lo, 0), hi = std::min(hi, size);
+      if (lo >= hi) {
+        for (int m = 0; m < 3; ++m) *o++ = -1.0f;
+        continue;
+      }
+      const int sx0 = vertical ? lo : rx0, sx1 = vertical ? hi : rx1;
+      const int sy0 = vertical ? ry0 : lo, sy1 = vertical ? ry1 : hi;
+      const double area = static_cast<double>(sx1 - sx0) * (sy1 - sy0);
+      for (int m = 0; m < 3; ++m) {
+        const double mean = rect_sum(sat + m * stride, size, sx0, sy0, sx1, sy1) / area;
+        *o++ = static_cast<float>(m == 1 ? mean * inv_scale : mean);
+      }
+    }
+  }
+}
+
+void moved_shifts(const Box& from, const Box& to, float* out) noexcept {
+  const float w = std::max(from.w, 1e-3f), h = std::max(from.h, 1e-3f);
+  out[0] = (to.x - from.x) / w;
+  out[1] = (to.y - from.y) / h;
+  out[2] = (to.x + to.w - from.x - from.w) / w;
+  out[3] = (to.y + to.h - from.y - from.h) / h;
+}
+
+void shift_edges(const float shift[4], float frame_w, float frame_h, Box* b) noexcept {
+  float d[4];
+  for (int e = 0; e < 4; ++e) d[e] = std::clamp(shift[e], -kMaxEdgeShift, kMaxEdgeShift);
+  const float x0 = std::clamp(b->x + d[0] * b->w, 0.0f, frame_w);
+  const float x1 = std::clamp(b->x + b->w + d[2] * b->w, 0.0f, frame_w);
+  const float y0 = std::clamp(b->y + d[1] * b->h, 0.0f, frame_h);
+  const float y1 = std::clamp(b->y + b->h + d[3] * b->h, 0.0f, frame_h);
+  if (x1 <= x0 || y1 <= y0) return;
+  b->x = x0, b->w = x1 - x0, b->y = y0, b->h = y1 - y0;
 }
 
 namespace {
@@ -380,57 +464,31 @@ runtime::Error range_error(const char* name, double v, const char* range) {
 
 bool in01(float v) { return std::isfinite(v) && v >= 0.0f && v <= 1.0f; }
 
-runtime::Error pool_error(const std::string& what) {
-  return runtime::make_error(Status::kInvalidArgument, field("pool_model") + what);
+runtime::Error tree_error(const std::string& name, const std::string& what) {
+  return runtime::make_error(Status::kInvalidArgument, field(name.c_str()) + what);
 }
 
-// The pool model's structure: sizes, feature indices, finite values and children that lie
-// after their parent inside the same tree (so that every walk ends at a leaf).
-runtime::Result check_pool_model(const LocalizeConfig& cfg) {
-  const PoolModel& m = cfg.pool_model;
-  if (m.empty()) {
-    if (!m.nodes.empty()) return pool_error(".nodes: nodes without trees");
-    return {};
-  }
-  if (!cfg.rescore) return pool_error(": needs the learned score (rescore) on");
-  for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
-    if (!cfg.variants[v].rescore) {
-      return pool_error(": needs the learned score (rescore) in every variant; variants[" +
-                        std::to_string(v) + "] has none");
-    }
-    if (!cfg.variants[v].pool_model.empty()) {
-      return runtime::make_error(Status::kInvalidArgument,
-                                 field("variants[") + std::to_string(v) +
-                                     "].pool_model: a variant has no pool model of its own");
-    }
-  }
-  if (cfg.variant_support != 0.0f) {
-    return pool_error(": replaces the agreement term: variant_support must be 0, got " +
-                      std::to_string(cfg.variant_support));
-  }
-  const int members = 1 + static_cast<int>(cfg.variants.size());
-  if (m.features != pool_feature_count(members)) {
-    return pool_error(".features: expected " + std::to_string(pool_feature_count(members)) + " (" +
-                      std::to_string(kPoolBaseFeatures) + " + " + std::to_string(members) +
-                      " pool members), got " + std::to_string(m.features));
-  }
-  if (!std::isfinite(m.base_margin)) return pool_error(".base_margin: expected a finite value");
+// A tree ensemble's structure (`name` for the errors): feature indices, finite values and
+// children that lie after their parent inside the same tree (so that every walk ends at a leaf).
+runtime::Result check_trees(const PoolModel& m, const std::string& name) {
+  if (!std::isfinite(m.base_margin))
+    return tree_error(name, ".base_margin: expected a finite value");
   const std::size_t total = m.nodes.size();
   for (std::size_t t = 0; t < m.tree_start.size(); ++t) {
     const std::string at = ".trees[" + std::to_string(t) + "]";
     const std::size_t begin = static_cast<std::size_t>(m.tree_start[t]);
     const std::size_t end = m.tree_end(t);
     if (m.tree_start[t] < 0 || begin >= end || end > total || (t == 0 && begin != 0)) {
-      return pool_error(at + ": expected a non-empty node range in order, got start " +
-                        std::to_string(m.tree_start[t]) + " of " + std::to_string(total) +
-                        " nodes");
+      return tree_error(name, at + ": expected a non-empty node range in order, got start " +
+                                  std::to_string(m.tree_start[t]) + " of " + std::to_string(total) +
+                                  " nodes");
     }
     const long long size = static_cast<long long>(end - begin);
     for (long long i = 0; i < size; ++i) {
       const PoolTreeNode& node = m.nodes[begin + static_cast<std::size_t>(i)];
       auto bad = [&](const char* what, const std::string& expected) {
-        return pool_error(at + ".node[" + std::to_string(i) + "]." + what + ": expected " +
-                          expected);
+        return tree_error(
+            name, at + ".node[" + std::to_string(i) + "]." + what + ": expected " + expected);
       };
       if (!std::isfinite(node.value)) return bad("value", "a finite value");
       if (node.feature == -1) continue;
@@ -443,6 +501,70 @@ runtime::Result check_pool_model(const LocalizeConfig& cfg) {
                                "), got " + std::to_string(node.left));
       }
     }
+  }
+  return {};
+}
+
+runtime::Result check_pool_model(const LocalizeConfig& cfg) {
+  const PoolModel& m = cfg.pool_model;
+  auto pool_error = [](const std::string& what) { return tree_error("pool_model", what); };
+  if (m.empty()) {
+    if (!m.nodes.empty()) return pool_error(".nodes: nodes without trees");
+    return {};
+  }
+  if (!cfg.rescore) return pool_error(": needs the learned score (rescore) on");
+  for (std::size_t v = 0; v < cfg.variants.size(); ++v) {
+    if (!cfg.variants[v].rescore) {
+      return pool_error(": needs the learned score (rescore) in every variant; variants[" +
+                        std::to_string(v) + "] has none");
+    }
+    if (!cfg.variants[v].pool_model.empty() || cfg.variants[v].refine()) {
+      return runtime::make_error(Status::kInvalidArgument,
+                                 field("variants[") + std::to_string(v) +
+                                     "]: a variant has no pool model or box refinement of its own");
+    }
+  }
+  if (cfg.variant_support != 0.0f) {
+    return pool_error(": replaces the agreement term: variant_support must be 0, got " +
+                      std::to_string(cfg.variant_support));
+  }
+  const int members = 1 + static_cast<int>(cfg.variants.size());
+  const int expected = pool_model_feature_count(members, cfg.refine());
+  if (m.features != expected) {
+    return pool_error(".features: expected " + std::to_string(expected) + " (" +
+                      std::to_string(kPoolBaseFeatures) + " + " + std::to_string(members) +
+                      " pool members" +
+                      (cfg.refine() ? " + " + std::to_string(kMovedFeatures) + " of the moved box"
+                                    : std::string()) +
+                      "), got " + std::to_string(m.features));
+  }
+  return check_trees(m, "pool_model");
+}
+
+// The box refinement: none, or stages of four ensembles over refine_feature_count() features
+// on top of a pool model.
+runtime::Result check_refine_model(const LocalizeConfig& cfg) {
+  const std::size_t n = cfg.refine_model.size();
+  if (n == 0) return {};
+  if (n % 4 != 0 || n > 4 * static_cast<std::size_t>(kMaxRefineStages)) {
+    return tree_error("refine_model",
+                      ": expected 4 ensembles (left, top, right, bottom) per "
+                      "stage, at most " +
+                          std::to_string(kMaxRefineStages) + " stages, got " + std::to_string(n) +
+                          " ensembles");
+  }
+  if (cfg.pool_model.empty()) return tree_error("refine_model", ": needs the pool model");
+  const int nf = refine_feature_count(1 + static_cast<int>(cfg.variants.size()));
+  for (std::size_t e = 0; e < n; ++e) {
+    const std::string name = "refine_model[" + std::to_string(e) + "]";
+    const PoolModel& m = cfg.refine_model[e];
+    if (m.empty()) return tree_error(name, ": expected a tree ensemble, got none");
+    if (m.features != nf) {
+      return tree_error(name, ".features: expected " + std::to_string(nf) + " (pool features + " +
+                                  std::to_string(kEdgeFeatures) + " edge features), got " +
+                                  std::to_string(m.features));
+    }
+    if (auto r = check_trees(m, name); !r) return r;
   }
   return {};
 }
@@ -539,6 +661,7 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   }
 
   if (auto r = check_pool_model(cfg); !r) return r.error();
+  if (auto r = check_refine_model(cfg); !r) return r.error();
 
   Localizer l;
   l.cfg_ = cfg;
@@ -618,8 +741,12 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   }
   if (!cfg.pool_model.empty()) {
     l.pooled_features_.assign(l.pooled_.size() * kRescoreFeatures, 0.0f);
-    l.pool_features_.assign(l.pooled_.size() * static_cast<std::size_t>(cfg.pool_model.features),
+    l.pool_features_.assign(l.pooled_.size() * static_cast<std::size_t>(pool_feature_count(
+                                                   1 + static_cast<int>(cfg.variants.size()))),
                             0.0f);
+  }
+  if (cfg.refine()) {
+    l.refine_row_.assign(static_cast<std::size_t>(cfg.pool_model.features), 0.0f);
   }
   return l;
 }
@@ -840,10 +967,34 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
     localize_detail::pool_features(pooled_.data(), pooled_member_.data(), pooled_features_.data(),
                                    n, members, static_cast<float>(frame_w),
                                    static_cast<float>(frame_h), pool_features_.data());
-    const std::size_t nf = static_cast<std::size_t>(cfg_.pool_model.features);
-    for (int i = 0; i < n; ++i) {
-      pooled_[i].score = localize_detail::pool_model_score(
-          cfg_.pool_model, pool_features_.data() + static_cast<std::size_t>(i) * nf);
+    const std::size_t nf = static_cast<std::size_t>(pool_feature_count(members));
+    if (!cfg_.refine()) {
+      for (int i = 0; i < n; ++i) {
+        pooled_[i].score = localize_detail::pool_model_score(
+            cfg_.pool_model, pool_features_.data() + static_cast<std::size_t>(i) * nf);
+      }
+    } else {
+      // Each box moves stage after stage, then the pool model scores the moved box.
+      const float fw = static_cast<float>(frame_w), fh = static_cast<float>(frame_h);
+      const float inv_sr = 1.0f / cfg_.recon_scale;
+      float* row = refine_row_.data();
+      for (int i = 0; i < n; ++i) {
+        Box& b = pooled_[i];
+        const Box pooled = b;
+        std::copy_n(pool_features_.data() + static_cast<std::size_t>(i) * nf, nf, row);
+        for (std::size_t st = 0; st < cfg_.refine_model.size(); st += 4) {
+          localize_detail::edge_features(sat_.data(), sat_stride(), size_, b, fw, fh, inv_sr,
+                                         row + nf);
+          float shift[4];
+          for (std::size_t e = 0; e < 4; ++e)
+            shift[e] = localize_detail::tree_margin(cfg_.refine_model[st + e], row);
+          localize_detail::shift_edges(shift, fw, fh, &b);
+        }
+        localize_detail::edge_features(sat_.data(), sat_stride(), size_, b, fw, fh, inv_sr,
+                                       row + nf);
+        localize_detail::moved_shifts(pooled, b, row + nf + kEdgeFeatures);
+        b.score = localize_detail::pool_model_score(cfg_.pool_model, row);
+      }
     }
   } else if (cfg_.variant_support > 0.0f) {
     localize_detail::pool_support(pooled_.data(), pooled_member_.data(), n,

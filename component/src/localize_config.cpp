@@ -30,9 +30,11 @@ double shortest(float f) {
 }
 
 // "pool_model": false, or {"features": F, "base_margin": b, "trees": [{"feature": [...],
-// "value": [...], "left": [...]}, ...]} (Localizer::configure checks the structure).
-Expected<PoolModel> parse_pool_model(const Json& v, const std::string& source) {
-  const std::string at = source + ": \"pool_model\"";
+// "value": [...], "left": [...]}, ...]} (Localizer::configure checks the structure); `name` is
+// the key (or "refine_model[e]") for the errors.
+Expected<PoolModel> parse_pool_model(const Json& v, const std::string& source,
+                                     const std::string& name = "pool_model") {
+  const std::string at = source + ": \"" + name + "\"";
   PoolModel m;
   if (v.is_boolean() && !v.get<bool>()) return m;
   if (!v.is_object()) {
@@ -112,16 +114,20 @@ void append_float(std::string* out, float f) {
   out->append(buf, res.ptr);
 }
 
-// The pool model as JSON text, a tree per line (the nodes of ~1000 trees would otherwise take a
-// line each), for the value of "pool_model" at the top level of a 2-space-indented object.
-std::string pool_model_text(const PoolModel& m) {
-  std::string s = "{\n    \"features\": " + std::to_string(m.features) + ",\n    \"base_margin\": ";
+// A tree ensemble as JSON text, a tree per line (the nodes of ~1000 trees would otherwise take a
+// line each), for a value whose key (or array element) is indented by `indent` spaces in a
+// 2-space-indented document.
+std::string pool_model_text(const PoolModel& m, int indent = 2) {
+  const std::string in1 = "\n" + std::string(static_cast<std::size_t>(indent) + 2, ' ');
+  const std::string in2 = in1 + "  ";
+  std::string s =
+      "{" + in1 + "\"features\": " + std::to_string(m.features) + "," + in1 + "\"base_margin\": ";
   append_float(&s, m.base_margin);
-  s += ",\n    \"trees\": [";
+  s += "," + in1 + "\"trees\": [";
   for (std::size_t t = 0; t < m.tree_start.size(); ++t) {
     const std::size_t b = static_cast<std::size_t>(m.tree_start[t]);
     const std::size_t e = m.tree_end(t);
-    s += t ? ",\n      " : "\n      ";
+    s += t ? "," + in2 : in2;
     s += "{\"feature\": [";
     for (std::size_t i = b; i < e; ++i) {
       if (i > b) s += ',';
@@ -139,11 +145,12 @@ std::string pool_model_text(const PoolModel& m) {
     }
     s += "]}";
   }
-  s += "\n    ]\n  }";
+  s += in1 + "]\n" + std::string(static_cast<std::size_t>(indent), ' ') + "}";
   return s;
 }
 
 constexpr const char* kPoolPlaceholder = "@pool_model@";
+constexpr const char* kRefinePlaceholder = "@refine_model@";
 
 }  // namespace
 
@@ -244,6 +251,23 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
       auto m = parse_pool_model(v, source);
       if (!m) return m.error();
       c.pool_model = std::move(*m);
+    } else if (k == "refine_model") {
+      // false, or the ensembles: four (left, top, right, bottom) per stage.
+      c.refine_model.clear();
+      if (v.is_boolean() && !v.get<bool>()) continue;
+      if (!v.is_array() || v.empty() || v.size() % 4 != 0) {
+        return bad("false or an array of 4 tree ensembles (left, top, right, bottom) per stage");
+      }
+      for (std::size_t e = 0; e < v.size(); ++e) {
+        auto m = parse_pool_model(v[e], source, "refine_model[" + std::to_string(e) + "]");
+        if (!m) return m.error();
+        if (m->empty()) {
+          return make_error(Status::kInvalidArgument,
+                            source + ": \"refine_model[" + std::to_string(e) +
+                                "]\": expected a tree ensemble, got false");
+        }
+        c.refine_model.push_back(std::move(*m));
+      }
     } else if (k == "variants") {
       if (!v.is_array()) return bad("an array of configuration objects");
       variants = &v;
@@ -299,6 +323,7 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
     c.variants.clear();
     LocalizeConfig parent = c;
     parent.pool_model = {};  // the pool's own, not inherited
+    parent.refine_model.clear();
     for (std::size_t i = 0; i < variants->size(); ++i) {
       const Json& v = (*variants)[i];
       const std::string at = source + ": \"variants\"[" + std::to_string(i) + "]";
@@ -383,6 +408,11 @@ Json to_json(const LocalizeConfig& c) {
   } else {
     j["pool_model"] = kPoolPlaceholder;  // localize_config_to_json writes it a tree per line
   }
+  if (c.refine()) {
+    j["refine_model"] = kRefinePlaceholder;  // the same, each ensemble
+  } else {
+    j["refine_model"] = false;
+  }
   // Each variant as the fields in which it differs from this configuration.
   Json vs = Json::array();
   for (const LocalizeConfig& v : c.variants) {
@@ -390,7 +420,9 @@ Json to_json(const LocalizeConfig& c) {
     Json diff = Json::object();
     for (auto it = vj.begin(); it != vj.end(); ++it) {
       // The pool's own fields.
-      if (it.key().rfind("variant", 0) == 0 || it.key() == "pool_model") continue;
+      if (it.key().rfind("variant", 0) == 0 || it.key() == "pool_model" ||
+          it.key() == "refine_model")
+        continue;
       if (j.at(it.key()) != it.value()) diff[it.key()] = it.value();
     }
     vs.push_back(diff);
@@ -413,6 +445,19 @@ std::string localize_config_to_json(const LocalizeConfig& c, const std::string& 
     const std::size_t at = text.find(placeholder);
     if (at != std::string::npos)
       text.replace(at, placeholder.size(), pool_model_text(c.pool_model));
+  }
+  if (c.refine()) {
+    const std::string placeholder = std::string("\"") + kRefinePlaceholder + "\"";
+    const std::size_t at = text.find(placeholder);
+    if (at != std::string::npos) {
+      std::string r = "[";
+      for (std::size_t e = 0; e < c.refine_model.size(); ++e) {
+        r += e ? ",\n    " : "\n    ";
+        r += pool_model_text(c.refine_model[e], 4);
+      }
+      r += "\n  ]";
+      text.replace(at, placeholder.size(), r);
+    }
   }
   return text;
 }

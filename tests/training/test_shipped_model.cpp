@@ -64,13 +64,14 @@ TEST(ShippedModel, DetectAndEvalOnFreshTestScenes) {
   EXPECT_GE(ap50, kMinAp50);
   EXPECT_GE(ap, kMinAp);
 
-  // The tuner's steps 3-5 (--init the shipped thresholds, --passes 0): it refits the learned
-  // score, the variants and the pool model on these scenes, and the AP it reports for the config it
-  // writes is what detect + eval measure with that file (the tuner's box features and the
-  // Localizer's are the same).
+  // The tuner's steps 3-6 (--init the shipped thresholds, --passes 0): it refits the learned
+  // score, the variants, the pool model and the box refinement on these scenes, and the AP it
+  // reports for the config it writes is what detect + eval measure with that file (the tuner's box
+  // features and the Localizer's are the same).
   const std::string tuned = (tmp / "tuned.json").string();
   r = run_command(std::string(ANOMNOVIC_TRAIN_PATH) + " localize --mae " + model + " --set " + set +
-                  " --init " + model + "/localize.json --passes 0 --pool-force --out " + tuned +
+                  " --init " + model +
+                  "/localize.json --passes 0 --pool-force --refine-force --out " + tuned +
                   " --threads 2");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   nlohmann::json t;
@@ -97,6 +98,11 @@ TEST(ShippedModel, DetectAndEvalOnFreshTestScenes) {
   // tuner's pool features and scores are the Localizer's.
   EXPECT_TRUE(t["pool_model"].is_object()) << t["_tuned_on"].dump();
   EXPECT_TRUE(t["_tuned_on"]["pool_model"]["kept"].get<bool>());
+  // And the box refinement (step 6; --refine-force keeps its first stage): the Localizer moves the
+  // boxes as the tuner's file says.
+  ASSERT_TRUE(t["refine_model"].is_array()) << t["_tuned_on"].dump();
+  EXPECT_GE(t["refine_model"].size(), 4u);
+  EXPECT_EQ(t["refine_model"].size() % 4, 0u);
   EXPECT_NEAR(e2["stats"]["AP"].get<double>(), t["_tuned_on"]["AP"].get<double>(), 1e-6);
   EXPECT_NEAR(e2["stats"]["AP50"].get<double>(), t["_tuned_on"]["AP50"].get<double>(), 1e-6);
   fs::remove_all(tmp);

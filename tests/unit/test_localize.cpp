@@ -959,6 +959,242 @@ TEST(Localize, PoolModelErrorsNameTheField) {
   EXPECT_NE(err(c).find("needs the learned score"), std::string::npos) << err(c);
 }
 
+TEST(LocalizeScore, TreeMarginIsTheRawSum) {
+  const PoolModel m = two_tree_model(3, 2);
+  const float low[3] = {9, 9, 0.3f}, at[3] = {9, 9, 0.5f};
+  EXPECT_FLOAT_EQ(ld::tree_margin(m, low), 0.1f + 1.0f + 0.25f);
+  EXPECT_FLOAT_EQ(ld::tree_margin(m, at), 0.1f - 1.0f + 0.25f);
+}
+
+// A one-leaf ensemble: tree_margin() is `v` for every row.
+PoolModel constant_model(int features, float v) {
+  PoolModel m;
+  m.features = features;
+  m.tree_start = {0};
+  PoolTreeNode leaf;
+  leaf.value = v;
+  m.nodes = {leaf};
+  return m;
+}
+
+TEST(LocalizeScore, EdgeFeaturesReadStripsAcrossEachSide) {
+  // A 20 x 20 map: anomaly = column index, error = row index, table = 1. The frame is twice the
+  // map, so the box [10, 30) x [8, 28) in frame pixels is [5, 15) x [4, 14) in map pixels: 10 x 10,
+  // strips one pixel deep.
+  constexpr int kS = 20;
+  std::vector<float> v[3];
+  for (auto& m : v) m.resize(kS * kS);
+  for (int y = 0; y < kS; ++y) {
+    for (int x = 0; x < kS; ++x) {
+      v[0][y * kS + x] = static_cast<float>(x);
+      v[1][y * kS + x] = static_cast<float>(y);
+      v[2][y * kS + x] = 1.0f;
+    }
+  }
+  const std::size_t stride = (kS + 1) * (kS + 1);
+  std::vector<double> sat(3 * stride);
+  for (int m = 0; m < 3; ++m) ld::summed_area(v[m].data(), kS, sat.data() + m * stride);
+  float f[kEdgeFeatures];
+  ld::edge_features(sat.data(), stride, kS, box(10, 8, 20, 20, 0.5f), 40, 40, 0.5f, f);
+  // Feature (side, strip, map) at (side * kEdgeStrips + strip) * 3 + map.
+  auto at = [&](int side, int strip, int map) { return f[(side * kEdgeStrips + strip) * 3 + map]; };
+  ASSERT_EQ(kEdgeStripOffsets[0], -0.3f);
+  ASSERT_EQ(kEdgeStripOffsets[3], 0.0f);
+  ASSERT_EQ(kEdgeStripOffsets[5], 0.2f);
+  // Left side: strip 0 is column 5 - 3 = 2 over rows 4-13; strip 3 column 5; strip 5 column 7.
+  EXPECT_FLOAT_EQ(at(0, 0, 0), 2.0f);
+  EXPECT_FLOAT_EQ(at(0, 0, 1), 8.5f * 0.5f);  // the mean row, times inv_scale
+  EXPECT_FLOAT_EQ(at(0, 0, 2), 1.0f);
+  EXPECT_FLOAT_EQ(at(0, 3, 0), 5.0f);
+  EXPECT_FLOAT_EQ(at(0, 5, 0), 7.0f);
+  // Right side, mirrored: strip 0 is column 15 + 3 - 1 = 17, strip 3 column 14, strip 5 column 12.
+  EXPECT_FLOAT_EQ(at(2, 0, 0), 17.0f);
+  EXPECT_FLOAT_EQ(at(2, 3, 0), 14.0f);
+  EXPECT_FLOAT_EQ(at(2, 5, 0), 12.0f);
+  // Top: strip 0 is row 1 over columns 5-14; bottom: strip 0 row 16, strip 5 row 11.
+  EXPECT_FLOAT_EQ(at(1, 0, 0), 9.5f);
+  EXPECT_FLOAT_EQ(at(1, 0, 1), 1.0f * 0.5f);
+  EXPECT_FLOAT_EQ(at(1, 3, 1), 4.0f * 0.5f);
+  EXPECT_FLOAT_EQ(at(3, 0, 1), 16.0f * 0.5f);
+  EXPECT_FLOAT_EQ(at(3, 5, 1), 11.0f * 0.5f);
+  // A box at the map's left edge: its outside strips on that side lie off the map (-1).
+  ld::edge_features(sat.data(), stride, kS, box(0, 8, 20, 20, 0.5f), 40, 40, 1.0f, f);
+  for (int k = 0; k < 3; ++k)
+    for (int m = 0; m < 3; ++m) EXPECT_EQ(at(0, k, m), -1.0f) << k << " " << m;
+  EXPECT_FLOAT_EQ(at(0, 3, 0), 0.0f);   // column 0 itself
+  EXPECT_FLOAT_EQ(at(2, 0, 0), 12.0f);  // the right side: column 10 + 3 - 1
+}
+
+TEST(LocalizeScore, ShiftEdgesMovesClampsAndClips) {
+  Box b = box(100, 200, 100, 50, 0.5f);
+  const float s1[4] = {0.1f, -0.2f, 0.9f, 0.0f};  // the right edge clamped to + kMaxEdgeShift
+  ld::shift_edges(s1, 1000, 1000, &b);
+  EXPECT_FLOAT_EQ(b.x, 110.0f);
+  EXPECT_FLOAT_EQ(b.y, 190.0f);
+  EXPECT_FLOAT_EQ(b.w, 200.0f + kMaxEdgeShift * 100.0f - 110.0f);
+  EXPECT_FLOAT_EQ(b.h, 60.0f);
+  EXPECT_EQ(b.score, 0.5f);
+  // Clipped to the frame.
+  Box c = box(10, 10, 100, 100, 0.5f);
+  const float s2[4] = {-0.5f, -0.5f, 0.5f, 0.5f};
+  ld::shift_edges(s2, 150, 1000, &c);
+  EXPECT_FLOAT_EQ(c.x, 0.0f);
+  EXPECT_FLOAT_EQ(c.y, 0.0f);
+  EXPECT_FLOAT_EQ(c.w, 150.0f);
+  EXPECT_FLOAT_EQ(c.h, 160.0f);
+  // Edges that would cross: the box stays.
+  Box d = box(10, 10, 100, 100, 0.5f);
+  const float s3[4] = {0.5f, 0.0f, -0.5f, 0.0f};
+  ld::shift_edges(s3, 1000, 1000, &d);
+  EXPECT_FLOAT_EQ(d.x, 10.0f);
+  EXPECT_FLOAT_EQ(d.w, 100.0f);
+}
+
+// The box refinement moves each pooled box by its four ensembles' predictions from its pool
+// features and edge features, before the NMS; the scores stay the pool model's.
+TEST(Localize, BoxRefinementMovesThePooledBoxes) {
+  Maps m(64);
+  m.anomaly(2, 2, 10, 10, 3.0f);
+  m.anomaly(30, 30, 42, 40, 1.0f);
+  LocalizeConfig strict = small_config();
+  strict.anomaly_threshold = 0.9f;
+  strict.rescore = true;
+  LocalizeConfig loose = strict;
+  loose.anomaly_threshold = 0.6f;
+  LocalizeConfig both = strict;
+  both.variants.push_back(loose);
+  both.pool_model = two_tree_model(pool_feature_count(2), kPoolBaseFeatures + 1);
+  Localizer plain = make(both, 64);
+  Box ref[16], out[16];
+  const int n = plain.run(m.out.data(), m.in.data(), 128, 128, ref);
+  ASSERT_EQ(n, 2);
+  // Constant shifts: every box grows by a tenth of its width to the left, a fifth of its height
+  // at the bottom.
+  const int nr = refine_feature_count(2);
+  LocalizeConfig moved = both;
+  // The pool model now scores the moved box: the same tree, on a row kMovedFeatures longer.
+  moved.pool_model = two_tree_model(pool_model_feature_count(2, true), kPoolBaseFeatures + 1);
+  moved.refine_model.resize(4);
+  moved.refine_model[0] = constant_model(nr, -0.1f);
+  moved.refine_model[1] = constant_model(nr, 0.0f);
+  moved.refine_model[2] = constant_model(nr, 0.0f);
+  moved.refine_model[3] = constant_model(nr, 0.2f);
+  Localizer lm = make(moved, 64);
+  ASSERT_EQ(lm.run(m.out.data(), m.in.data(), 128, 128, out), n);
+  for (int i = 0; i < n; ++i) {
+    EXPECT_FLOAT_EQ(out[i].x, std::max(0.0f, ref[i].x - 0.1f * ref[i].w)) << i;
+    EXPECT_FLOAT_EQ(out[i].x + out[i].w, ref[i].x + ref[i].w) << i;
+    EXPECT_FLOAT_EQ(out[i].y, ref[i].y) << i;
+    EXPECT_FLOAT_EQ(out[i].h, 1.2f * ref[i].h) << i;
+    EXPECT_EQ(out[i].score, ref[i].score) << i;
+  }
+  // A tree on an edge feature: the right edge moves out by a quarter of the width where the
+  // strip just inside it (strip 3 of side 2) is anomalous, and by nothing elsewhere. Both boxes
+  // end on their blobs' edges, so both move, and the pool is the same otherwise.
+  LocalizeConfig split = moved;
+  split.refine_model[0] = constant_model(nr, 0.0f);
+  split.refine_model[3] = constant_model(nr, 0.0f);
+  PoolModel& right = split.refine_model[2];
+  right = two_tree_model(nr, pool_feature_count(2) + (2 * kEdgeStrips + 3) * 3 + 0);
+  right.base_margin = 0.0f;
+  right.nodes[1].value = 0.0f;   // feature < 0.5: no anomaly in the strip
+  right.nodes[2].value = 0.25f;  // anomalous
+  right.nodes[3].value = 0.0f;
+  Localizer ls = make(split, 64);
+  ASSERT_EQ(ls.run(m.out.data(), m.in.data(), 128, 128, out), n);
+  for (int i = 0; i < n; ++i) {
+    EXPECT_FLOAT_EQ(out[i].x, ref[i].x) << i;
+    EXPECT_FLOAT_EQ(out[i].w, 1.25f * ref[i].w) << i;
+  }
+  // A second stage with the same trees reads the edge features of the moved box: the strip
+  // inside the new right edge lies off the blob, so that edge stays (and an unconditional
+  // second stage would have moved it again).
+  LocalizeConfig two = split;
+  for (int e = 0; e < 4; ++e) two.refine_model.push_back(split.refine_model[e]);
+  Localizer l2 = make(two, 64);
+  ASSERT_EQ(l2.run(m.out.data(), m.in.data(), 128, 128, out), n);
+  for (int i = 0; i < n; ++i) EXPECT_FLOAT_EQ(out[i].w, 1.25f * ref[i].w) << i;
+  LocalizeConfig again = two;
+  again.refine_model[6] = constant_model(nr, 0.25f);
+  Localizer la = make(again, 64);
+  ASSERT_EQ(la.run(m.out.data(), m.in.data(), 128, 128, out), n);
+  for (int i = 0; i < n; ++i) EXPECT_FLOAT_EQ(out[i].w, 1.25f * 1.25f * ref[i].w) << i;
+  // The pool model sees the moved box: a tree on its left shift (-0.1 in `moved`) and one on
+  // its bottom shift (+0.2), split at 0 instead of 0.5.
+  const float hi = 1.0f / (1.0f + std::exp(-(0.1f + 1.0f + 0.25f)));
+  const float lo = 1.0f / (1.0f + std::exp(-(0.1f - 1.0f + 0.25f)));
+  for (int e : {0, 3}) {
+    LocalizeConfig seen = moved;
+    seen.pool_model =
+        two_tree_model(pool_model_feature_count(2, true), refine_feature_count(2) + e);
+    seen.pool_model.nodes[0].value = 0.0f;
+    Localizer lv = make(seen, 64);
+    ASSERT_EQ(lv.run(m.out.data(), m.in.data(), 128, 128, out), n);
+    for (int i = 0; i < n; ++i) EXPECT_FLOAT_EQ(out[i].score, e == 0 ? hi : lo) << e << " " << i;
+  }
+  // And the moved box's edge features: strip 3 (on the edge) of the left side, now a tenth of
+  // the width left of the blob, is quiet.
+  LocalizeConfig edge = moved;
+  edge.pool_model = two_tree_model(pool_model_feature_count(2, true),
+                                   pool_feature_count(2) + (0 * kEdgeStrips + 3) * 3 + 0);
+  Localizer le = make(edge, 64);
+  ASSERT_EQ(le.run(m.out.data(), m.in.data(), 128, 128, out), n);
+  for (int i = 0; i < n; ++i) EXPECT_FLOAT_EQ(out[i].score, hi) << i;
+  edge.refine_model[0] = constant_model(nr, 0.0f);  // unmoved: the strip is on the blob
+  Localizer le0 = make(edge, 64);
+  ASSERT_EQ(le0.run(m.out.data(), m.in.data(), 128, 128, out), n);
+  for (int i = 0; i < n; ++i) EXPECT_FLOAT_EQ(out[i].score, lo) << i;
+}
+
+TEST(Localize, BoxRefinementErrorsNameTheField) {
+  LocalizeConfig base = small_config();
+  base.rescore = true;
+  base.variants.push_back(base);
+  base.pool_model = two_tree_model(pool_model_feature_count(2, true), 0);
+  auto err = [](const LocalizeConfig& c) {
+    auto l = Localizer::configure(c, 32, 8);
+    return l ? std::string() : l.error().message;
+  };
+  const int nr = refine_feature_count(2);
+  LocalizeConfig c = base;
+  c.refine_model.assign(8, constant_model(nr, 0.0f));  // two stages
+  EXPECT_EQ(err(c), "");
+  c.refine_model.resize(7);
+  EXPECT_NE(err(c).find("LocalizeConfig.refine_model: expected 4 ensembles (left, top, right, "
+                        "bottom) per stage, at most 4 stages, got 7"),
+            std::string::npos)
+      << err(c);
+  c.refine_model.assign(4 * kMaxRefineStages + 4, constant_model(nr, 0.0f));
+  EXPECT_NE(err(c).find("got 20 ensembles"), std::string::npos) << err(c);
+  c.refine_model.assign(4, constant_model(nr, 0.0f));
+  c.refine_model[3] = {};
+  EXPECT_NE(err(c).find("refine_model[3]: expected a tree ensemble"), std::string::npos) << err(c);
+  c.refine_model[3] = constant_model(nr - 1, 0.0f);
+  EXPECT_NE(err(c).find("LocalizeConfig.refine_model[3].features: expected " + std::to_string(nr)),
+            std::string::npos)
+      << err(c);
+  c.refine_model[3] = two_tree_model(nr, nr);  // a feature index past the row
+  EXPECT_NE(err(c).find("refine_model[3].trees[0].node[0].feature"), std::string::npos) << err(c);
+  c.refine_model[3] = constant_model(nr, NAN);
+  EXPECT_NE(err(c).find("refine_model[3].trees[0].node[0].value"), std::string::npos) << err(c);
+  c.refine_model[3] = constant_model(nr, 0.0f);
+  c.pool_model = two_tree_model(pool_feature_count(2), 0);  // a pool model for unmoved boxes
+  EXPECT_NE(err(c).find("pool_model.features: expected " +
+                        std::to_string(pool_model_feature_count(2, true)) + " (" +
+                        std::to_string(kPoolBaseFeatures) + " + 2 pool members + " +
+                        std::to_string(kMovedFeatures) + " of the moved box), got " +
+                        std::to_string(pool_feature_count(2))),
+            std::string::npos)
+      << err(c);
+  c.pool_model = {};
+  EXPECT_NE(err(c).find("refine_model: needs the pool model"), std::string::npos) << err(c);
+  c = base;
+  c.variants[0].refine_model.assign(4, constant_model(nr, 0.0f));
+  EXPECT_NE(err(c).find("variants[0]: a variant has no pool model or box refinement"),
+            std::string::npos)
+      << err(c);
+}
+
 TEST(Localize, BoxFillIsComponentOverBoxPixels) {
   Maps m(64);
   m.disc(20, 20, 6);          // 113 pixels in a 13 x 13 box
@@ -1134,6 +1370,15 @@ TEST(Localize, NoHeapAllocationPerFrame) {
   modelled.pool_model.nodes.push_back(modelled.pool_model.nodes[1]);
   modelled.pool_model.nodes.push_back(modelled.pool_model.nodes[2]);
   modelled.pool_model.tree_start.push_back(4);
+  // And the box refinement (trees on an edge feature and on a pool feature).
+  const int nr = refine_feature_count(3);
+  modelled.pool_model.features = pool_model_feature_count(3, true);
+  modelled.refine_model.resize(8);  // two stages
+  for (int e = 0; e < 8; ++e) {
+    PoolModel& r = modelled.refine_model[e];
+    r = two_tree_model(nr, e % 2 ? 2 : pool_feature_count(3) + 5 * e);
+    r.nodes[1].value = 0.05f * (e % 4 - 1.5f), r.nodes[2].value = -0.03f, r.base_margin = 0.0f;
+  }
   Localizer l = make(cfg, s, 32);
   Localizer ls = make(split, s, 32);
   Localizer lp = make(pooled, s, 32);

@@ -265,18 +265,22 @@ TEST(LocalizeConfigJson, PoolModelRoundTripsATreePerLine) {
             std::string::npos);
 }
 
+// `good` with `from` replaced by `to` must fail to parse (as cfg.json) with `needle` in the error.
+void expect_edit_error(const std::string& good, const std::string& from, const std::string& to,
+                       const std::string& needle) {
+  std::string text = good;
+  const std::size_t at = text.find(from);
+  ASSERT_NE(at, std::string::npos) << from;
+  text.replace(at, from.size(), to);
+  auto r = parse_localize_config(text, "cfg.json");
+  ASSERT_FALSE(r) << text;
+  EXPECT_NE(r.error().message.find(needle), std::string::npos) << r.error().message;
+}
+
 TEST(LocalizeConfigJson, PoolModelErrorsNameTheTreeAndNode) {
   const std::string good = localize_config_to_json(pooled_config());
   auto expect_error = [&](const std::string& from, const std::string& to,
-                          const std::string& needle) {
-    std::string text = good;
-    const std::size_t at = text.find(from);
-    ASSERT_NE(at, std::string::npos) << from;
-    text.replace(at, from.size(), to);
-    auto r = parse_localize_config(text, "cfg.json");
-    ASSERT_FALSE(r) << text;
-    EXPECT_NE(r.error().message.find(needle), std::string::npos) << r.error().message;
-  };
+                          const std::string& needle) { expect_edit_error(good, from, to, needle); };
   expect_error("\"value\": [0.1,0.7,-1e-07]", "\"value\": [0.1,0.7]",
                "cfg.json: \"pool_model\".trees[0].value: expected an array of 3 numbers");
   expect_error("\"left\": [1,-1,-1]", "\"left\": [1,-1,\"x\"]",
@@ -290,6 +294,75 @@ TEST(LocalizeConfigJson, PoolModelErrorsNameTheTreeAndNode) {
   expect_error("\"pool_model\": {", "\"pool_model\": 1, \"x_pool\": {",
                "\"pool_model\": expected false or an object, got number");
   expect_error("\"variant_support\": 0", "\"variant_support\": 1", "variant_support must be 0");
+}
+
+// pooled_config() with a box refinement: four ensembles of one leaf each but the right edge's.
+LocalizeConfig refined_config() {
+  LocalizeConfig c = pooled_config();
+  c.pool_model.features = pool_model_feature_count(2, true);
+  const int nr = refine_feature_count(2);
+  c.refine_model.resize(4);
+  for (int e = 0; e < 4; ++e) {
+    PoolModel& m = c.refine_model[e];
+    m.features = nr;
+    m.tree_start = {0};
+    PoolTreeNode leaf;
+    leaf.value = 0.01f * (e + 1);
+    m.nodes = {leaf};
+  }
+  PoolModel& right = c.refine_model[2];
+  right.tree_start = {0, 3};
+  PoolTreeNode split, left, r;
+  split.feature = nr - 1, split.value = 0.25f, split.left = 1;
+  left.value = -0.125f, r.value = 0.0625f;
+  right.nodes = {split, left, r, right.nodes[0]};
+  return c;
+}
+
+TEST(LocalizeConfigJson, BoxRefinementRoundTripsFourEnsembles) {
+  const LocalizeConfig c = refined_config();
+  const std::string text = localize_config_to_json(c);
+  EXPECT_NE(text.find("\"refine_model\": [\n    {\n      \"features\": " +
+                      std::to_string(refine_feature_count(2)) +
+                      ",\n      \"base_margin\": 0,\n      \"trees\": [\n        {\"feature\": "
+                      "[-1], \"value\": [0.01], \"left\": [-1]}\n      ]\n    },\n"),
+            std::string::npos)
+      << text;
+  auto back = parse_localize_config(text, "r.json");
+  ASSERT_TRUE(back) << back.error().message;
+  EXPECT_EQ(localize_config_to_json(*back), text);  // every value bit for bit
+  ASSERT_TRUE(back->refine());
+  EXPECT_EQ(back->refine_model[2].tree_start, c.refine_model[2].tree_start);
+  EXPECT_EQ(back->refine_model[2].nodes[0].feature, refine_feature_count(2) - 1);
+  EXPECT_EQ(back->refine_model[2].nodes[1].value, -0.125f);
+  EXPECT_FALSE(back->variants[0].refine());  // not inherited by the variants
+  // Off: its pool model (for the moved boxes) must go too, or be replaced.
+  auto mismatch = parse_localize_config(R"({"refine_model": false})", "o.json", c);
+  ASSERT_FALSE(mismatch);
+  EXPECT_NE(mismatch.error().message.find("o.json: LocalizeConfig.pool_model.features"),
+            std::string::npos)
+      << mismatch.error().message;
+  auto off = parse_localize_config(R"({"refine_model": false, "pool_model": false})", "o.json", c);
+  ASSERT_TRUE(off) << off.error().message;
+  EXPECT_FALSE(off->refine());
+  EXPECT_NE(localize_config_to_json(pooled_config()).find("\"refine_model\": false"),
+            std::string::npos);
+}
+
+TEST(LocalizeConfigJson, BoxRefinementErrorsNameTheEnsemble) {
+  const std::string good = localize_config_to_json(refined_config());
+  auto expect_error = [&](const std::string& from, const std::string& to,
+                          const std::string& needle) { expect_edit_error(good, from, to, needle); };
+  expect_error("\"refine_model\": [", "\"refine_model\": 3, \"x_refine\": [",
+               "cfg.json: \"refine_model\": expected false or an array of 4 tree ensembles");
+  expect_error("\"value\": [0.25,-0.125,0.0625]", "\"value\": [0.25]",
+               "\"refine_model[2]\".trees[0].value: expected an array of 3 numbers");
+  expect_error("\"value\": [0.04]", "\"value\": [\"x\"]",
+               "\"refine_model[3]\".trees[0].value[0]: expected a number, got \"x\"");
+  expect_error("\"features\": " + std::to_string(refine_feature_count(2)),
+               "\"features\": " + std::to_string(pool_feature_count(2)),
+               "LocalizeConfig.refine_model[0].features: expected " +
+                   std::to_string(refine_feature_count(2)));
 }
 
 TEST(LocalizeConfigJson, ModelDirectoryFileIsOptionalButChecked) {

@@ -62,6 +62,40 @@ TEST(TreeFit, ConvertedTreesReproduceXgboostPredictions) {
     EXPECT_NEAR(ld::pool_model_score(*m, x.data() + i * k), (*ref_train)[i], 1e-6) << i;
 }
 
+// The box refinement's regression trees (reg:squarederror): tree_margin() of the converted
+// trees is XGBoost's prediction, which fits a smooth target from its features.
+TEST(TreeFit, RegressionTreesReproduceXgboostPredictions) {
+  const int k = 5;
+  std::vector<float> x, test_x;
+  std::vector<double> unused;
+  make_data(2000, k, 4, &x, &unused);
+  make_data(400, k, 5, &test_x, &unused);
+  auto target = [](const float* r) { return 0.3 * r[0] - 0.2 * r[1] * r[2]; };
+  std::vector<double> y;
+  for (std::size_t i = 0; i < 2000; ++i) y.push_back(target(x.data() + i * k));
+  TreeFitParams p;
+  p.objective = TreeObjective::kSquaredError;
+  p.rounds = 80;
+  p.max_depth = 4;
+  p.eta = 0.1;
+  auto m = fit_trees(x, k, y, p);
+  ASSERT_TRUE(m) << m.error().message;
+  EXPECT_EQ(m->base_margin, 0.0f);  // base_score 0: the margin is the prediction
+  auto ref = fit_and_predict_with_xgboost(x, k, y, p, test_x);
+  ASSERT_TRUE(ref) << ref.error().message;
+  ASSERT_EQ(ref->size(), 400u);
+  double max_diff = 0.0, err = 0.0, var = 0.0;
+  for (std::size_t i = 0; i < 400; ++i) {
+    const float* r = test_x.data() + i * k;
+    const float v = ld::tree_margin(*m, r);
+    max_diff = std::max(max_diff, std::abs(static_cast<double>(v) - (*ref)[i]));
+    err += (v - target(r)) * (v - target(r));
+    var += target(r) * target(r);
+  }
+  EXPECT_LT(max_diff, 1e-6);
+  EXPECT_LT(err, 0.2 * var);  // it learned the target
+}
+
 TEST(TreeFit, SameDataSameTrees) {
   std::vector<float> x;
   std::vector<double> y;

@@ -16,7 +16,9 @@
 // provenance under "_tuned_on", and every evaluated configuration with its AP to --report.
 #include <CLI/CLI.hpp>
 #include <algorithm>
+#include <array>
 #include <chrono>
+#include <cmath>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
@@ -253,12 +255,14 @@ void build_pool(const std::vector<const ScoredBoxes*>& members, std::size_t k, P
 // Step 12 as the Localizer runs it, on the cross-validation scores of `members` (the first is
 // the configuration itself): per image, each member's emitted boxes, pooled in member order, the
 // agreement term of pool_cfg applied (or, with pool_scores, the pooled boxes' scores replaced by
-// (*pool_scores)[image], as a pool model does) and deduplicated by localize_detail::pool_nms.
+// (*pool_scores)[image], as a pool model does; with pool_boxes, their edges replaced by
+// (*pool_boxes)[image], as the box refinement does) and deduplicated by localize_detail::pool_nms.
 // Returns the mean over the two halves of the pooled boxes' AP + AP50.
 double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members,
                            const LocalizeConfig& pool_cfg, const std::vector<char> fold[2],
                            const std::vector<Cached>& cache, const component::CocoGroundTruth& gt,
-                           const std::vector<std::vector<float>>* pool_scores = nullptr) {
+                           const std::vector<std::vector<float>>* pool_scores = nullptr,
+                           const std::vector<std::vector<component::Box>>* pool_boxes = nullptr) {
   constexpr int kCap = 100;
   double objective = 0.0;
   Pool p;
@@ -271,6 +275,12 @@ double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members,
       if (!fold[h][k]) continue;
       all_of_h[k] = 1;
       build_pool(members, k, &p);
+      if (pool_boxes) {
+        for (std::size_t i = 0; i < pool.size(); ++i) {
+          const component::Box& r = (*pool_boxes)[k][i];
+          pool[i].x = r.x, pool[i].y = r.y, pool[i].w = r.w, pool[i].h = r.h;
+        }
+      }
       if (pool_scores) {
         for (std::size_t i = 0; i < pool.size(); ++i) pool[i].score = (*pool_scores)[k][i];
       } else if (pool_cfg.variant_support > 0.0f) {
@@ -297,6 +307,181 @@ double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members,
   return objective;
 }
 
+// Step 5's boosted trees (binary:logistic, `rounds` trees of `depth`) fitted on the rows (k
+// features each) and soft labels of the images with in[image].
+runtime::Expected<component::PoolModel> fit_pool_trees(
+    const std::vector<std::vector<float>>& rows, const std::vector<std::vector<double>>& labels,
+    const std::vector<char>& in, int k, int rounds, int depth) {
+  std::vector<float> x;
+  std::vector<double> y;
+  for (std::size_t i = 0; i < rows.size(); ++i) {
+    if (!in[i]) continue;
+    x.insert(x.end(), rows[i].begin(), rows[i].end());
+    y.insert(y.end(), labels[i].begin(), labels[i].end());
+  }
+  TreeFitParams params;
+  params.rounds = rounds;
+  params.max_depth = depth;
+  return fit_trees(x, k, y, params);
+}
+
+// The pool model's score of each row of `rows` (k features each).
+void score_rows(const component::PoolModel& m, const std::vector<float>& rows, int k,
+                std::vector<float>* scores) {
+  const std::size_t nk = static_cast<std::size_t>(k);
+  scores->resize(rows.size() / nk);
+  for (std::size_t i = 0; i < scores->size(); ++i)
+    (*scores)[i] = component::localize_detail::pool_model_score(m, rows.data() + i * nk);
+}
+
+// Step 6 (the box refinement): its sizes and tree parameters.
+struct RefineSetup {
+  int nf = 0;  // pool features per box
+  int nr = 0;  // refine features per box (pool + edge)
+  double min_iou = 0.3;
+  TreeFitParams params;
+};
+
+// One refinement stage's data: per image, the pooled boxes as the stage sees them, their refine
+// rows (the pool features, then edge_features() of the box) and edge targets (4 per box, the
+// shifts onto the best GT box's edges, clamped to +-kMaxEdgeShift; NaN: best IoU under min_iou).
+struct RefineStage {
+  std::vector<std::vector<component::Box>> boxes;
+  std::vector<std::vector<float>> rows, target;
+  std::size_t trained = 0;
+};
+
+RefineStage refine_stage(const std::vector<std::vector<component::Box>>& boxes,
+                         const std::vector<std::vector<float>>& pool_rows, const RefineSetup& rs,
+                         component::Localizer& loc, const std::vector<Cached>& cache,
+                         const component::CocoGroundTruth& gt) {
+  RefineStage st;
+  st.boxes = boxes;
+  st.rows.resize(cache.size());
+  st.target.resize(cache.size());
+  const int s = loc.map_size();
+  const std::size_t stride = static_cast<std::size_t>(s + 1) * (s + 1);
+  const std::size_t nf = static_cast<std::size_t>(rs.nf), nr = static_cast<std::size_t>(rs.nr);
+  const double lim = component::kMaxEdgeShift;
+  component::Box one;
+  for (std::size_t k = 0; k < cache.size(); ++k) {
+    const Cached& c = cache[k];
+    loc.run(c.out.data(), c.in.data(), c.width, c.height, &one);  // the frame's tables
+    const std::size_t n = boxes[k].size();
+    st.rows[k].resize(n * nr);
+    st.target[k].assign(n * 4, std::nanf(""));
+    for (std::size_t i = 0; i < n; ++i) {
+      float* row = st.rows[k].data() + i * nr;
+      std::copy_n(pool_rows[k].data() + i * nf, nf, row);
+      const component::Box& b = boxes[k][i];
+      component::localize_detail::edge_features(
+          loc.context_tables().data(), stride, s, b, static_cast<float>(c.width),
+          static_cast<float>(c.height), 1.0f / loc.config().recon_scale, row + nf);
+      const std::array<double, 4> bb = {b.x, b.y, b.w, b.h};
+      double best = rs.min_iou;
+      const std::array<double, 4>* g = nullptr;
+      for (const auto& a : gt.annotations) {
+        if (a.image_id != c.id) continue;
+        const double v = component::coco_box_iou(bb, a.bbox, a.iscrowd);
+        if (v >= best) best = v, g = &a.bbox;
+      }
+      if (!g || b.w <= 0.0f || b.h <= 0.0f) continue;
+      float* t = st.target[k].data() + i * 4;
+      t[0] = static_cast<float>(std::clamp(((*g)[0] - b.x) / b.w, -lim, lim));
+      t[1] = static_cast<float>(std::clamp(((*g)[1] - b.y) / b.h, -lim, lim));
+      t[2] = static_cast<float>(std::clamp(((*g)[0] + (*g)[2] - b.x - b.w) / b.w, -lim, lim));
+      t[3] = static_cast<float>(std::clamp(((*g)[1] + (*g)[3] - b.y - b.h) / b.h, -lim, lim));
+      ++st.trained;
+    }
+  }
+  return st;
+}
+
+using RefineEdges = std::array<component::PoolModel, 4>;
+
+// The stage's four ensembles fitted on the training rows of the images with in[image].
+runtime::Expected<RefineEdges> fit_refine(const RefineStage& st, const std::vector<char>& in,
+                                          const RefineSetup& rs) {
+  RefineEdges out;
+  const std::size_t nr = static_cast<std::size_t>(rs.nr);
+  for (std::size_t e = 0; e < 4; ++e) {
+    std::vector<float> x;
+    std::vector<double> y;
+    for (std::size_t k = 0; k < st.boxes.size(); ++k) {
+      if (!in[k]) continue;
+      for (std::size_t i = 0; i < st.boxes[k].size(); ++i) {
+        const float t = st.target[k][i * 4 + e];
+        if (std::isnan(t)) continue;
+        const auto row = st.rows[k].begin() + static_cast<std::ptrdiff_t>(i * nr);
+        x.insert(x.end(), row, row + static_cast<std::ptrdiff_t>(nr));
+        y.push_back(t);
+      }
+    }
+    auto m = fit_trees(x, rs.nr, y, rs.params);
+    if (!m) return m.error();
+    out[e] = std::move(*m);
+  }
+  return out;
+}
+
+// Image k's boxes of the stage moved by the ensembles, as the Localizer moves them.
+std::vector<component::Box> apply_refine(const RefineEdges& m, const RefineStage& st, std::size_t k,
+                                         const RefineSetup& rs, const Cached& c) {
+  std::vector<component::Box> moved = st.boxes[k];
+  for (std::size_t i = 0; i < moved.size(); ++i) {
+    const float* row = st.rows[k].data() + i * static_cast<std::size_t>(rs.nr);
+    float shift[4];
+    for (std::size_t e = 0; e < 4; ++e)
+      shift[e] = component::localize_detail::tree_margin(m[e], row);
+    component::localize_detail::shift_edges(shift, static_cast<float>(c.width),
+                                            static_cast<float>(c.height), &moved[i]);
+  }
+  return moved;
+}
+
+// Step 6's rows for the pool trees on the moved boxes: per image, each pooled box's
+// pool_model_feature_count(members, true) features (its pool features, the edge features of its
+// moved box moved[k][i] and the shifts from the pooled box to it) and the moved box's soft label.
+void moved_pool_rows(const std::vector<const ScoredBoxes*>& members,
+                     const std::vector<std::vector<component::Box>>& moved,
+                     const std::vector<std::vector<float>>& pool_rows, int nf,
+                     component::Localizer& loc, const std::vector<Cached>& cache,
+                     const component::CocoGroundTruth& gt, std::vector<std::vector<float>>* rows,
+                     std::vector<std::vector<double>>* labels) {
+  const int nm = static_cast<int>(members.size());
+  const std::size_t nx = static_cast<std::size_t>(component::pool_model_feature_count(nm, true));
+  const int s = loc.map_size();
+  const std::size_t stride = static_cast<std::size_t>(s + 1) * (s + 1);
+  const auto thresholds = component::coco_iou_thresholds();
+  rows->assign(cache.size(), {});
+  labels->assign(cache.size(), {});
+  Pool pl;
+  component::Box one;
+  for (std::size_t k = 0; k < cache.size(); ++k) {
+    const Cached& c = cache[k];
+    loc.run(c.out.data(), c.in.data(), c.width, c.height, &one);  // the frame's tables
+    build_pool(members, k, &pl);
+    const std::size_t n = pl.boxes.size();
+    (*rows)[k].resize(n * nx);
+    for (std::size_t i = 0; i < n; ++i) {
+      float* row = (*rows)[k].data() + i * nx;
+      std::copy_n(pool_rows[k].data() + i * static_cast<std::size_t>(nf), nf, row);
+      const component::Box& b = moved[k][i];
+      component::localize_detail::edge_features(
+          loc.context_tables().data(), stride, s, b, static_cast<float>(c.width),
+          static_cast<float>(c.height), 1.0f / loc.config().recon_scale, row + nf);
+      component::localize_detail::moved_shifts(pl.boxes[i], b, row + nf + component::kEdgeFeatures);
+      const std::array<double, 4> bb = {b.x, b.y, b.w, b.h};
+      double iou = 0.0;
+      for (const auto& a : gt.annotations)
+        if (a.image_id == c.id) iou = std::max(iou, component::coco_box_iou(bb, a.bbox, a.iscrowd));
+      int met = 0;
+      for (double t : thresholds) met += iou >= t;
+      (*labels)[k].push_back(met / static_cast<double>(thresholds.size()));
+    }
+  }
+}
+
 }  // namespace
 
 int localize_main(int argc, char** argv) {
@@ -312,6 +497,10 @@ int localize_main(int argc, char** argv) {
   bool pool_model = true, pool_force = false;
   std::vector<int> pool_depths = {4, 6};
   int pool_rounds = TreeFitParams{}.rounds;
+  int refine_stages = 1, refine_rounds = 300, refine_depth = 6;
+  double refine_eta = 0.05;
+  bool refine_force = false;
+  double refine_min_iou = 0.3;
   component::RuntimeOptions rt_opts;
   app.add_option("--mae", mae_dir, "MAE model directory")->required();
   app.add_option("--set", set_dir,
@@ -360,6 +549,29 @@ int localize_main(int argc, char** argv) {
   app.add_option("--pool-rounds", pool_rounds, "trees in the pool model")
       ->capture_default_str()
       ->check(CLI::Range(1, 5000));
+  app.add_option("--refine-stages", refine_stages,
+                 "at most this many stages of the learned box refinement (LocalizeConfig::"
+                 "refine_model, regression trees over the pool and edge features) after the pool "
+                 "model, each kept only if it raises the pooled cross-validated AP + AP50; 0: none")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 4));
+  app.add_flag("--refine-force", refine_force,
+               "keep the first refinement stage even where the cross-validation does not prefer "
+               "it (small sets, tests)");
+  app.add_option("--refine-rounds", refine_rounds, "trees per edge in the box refinement")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 5000));
+  app.add_option("--refine-eta", refine_eta, "learning rate of the box refinement's trees")
+      ->capture_default_str()
+      ->check(CLI::Range(0.001, 1.0));
+  app.add_option("--refine-depth", refine_depth, "tree depth of the box refinement")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 12));
+  app.add_option("--refine-min-iou", refine_min_iou,
+                 "the box refinement learns from the pooled boxes whose best IoU with a GT box "
+                 "is at least this")
+      ->capture_default_str()
+      ->check(CLI::Range(0.05, 0.95));
   component::add_runtime_options(&app, &rt_opts);
   try {
     app.parse(argc, argv);
@@ -382,6 +594,7 @@ int localize_main(int argc, char** argv) {
     start.variant_support_iou = LocalizeConfig{}.variant_support_iou;
     start.variant_soft = LocalizeConfig{}.variant_soft;
     start.pool_model = {};
+    start.refine_model.clear();
     if (app.count("--shifts") == 0) shifts = start.mae_shifts;
     if (app.count("--zoom") == 0) zoom = start.mae_zoom;
   }
@@ -587,6 +800,7 @@ int localize_main(int argc, char** argv) {
   // pooled boxes' cross-validated AP + AP50 most, while it does.
   nlohmann::ordered_json variants_info = nullptr;
   nlohmann::ordered_json pool_info = nullptr;
+  nlohmann::ordered_json refine_info = nullptr;
   if (best.rescore && max_variants > 0) {
     struct Candidate {
       std::string name;
@@ -767,25 +981,12 @@ int localize_main(int argc, char** argv) {
       }
       // The trees of `depth` fitted on the rows of the images with in[image].
       auto fit_on = [&](const std::vector<char>& in, int depth) {
-        std::vector<float> x;
-        std::vector<double> y;
-        for (std::size_t k = 0; k < cache.size(); ++k) {
-          if (!in[k]) continue;
-          x.insert(x.end(), rows[k].begin(), rows[k].end());
-          y.insert(y.end(), labels[k].begin(), labels[k].end());
-        }
-        TreeFitParams params;
-        params.rounds = pool_rounds;
-        params.max_depth = depth;
-        auto m = fit_trees(x, nf, y, params);
+        auto m = fit_pool_trees(rows, labels, in, nf, pool_rounds, depth);
         if (!m) std::fprintf(stderr, "%s: pool model: %s\n", tag, m.error().message.c_str());
         return m;
       };
       auto predict = [&](const component::PoolModel& m, std::size_t k, std::vector<float>* scores) {
-        scores->resize(labels[k].size());
-        for (std::size_t i = 0; i < scores->size(); ++i)
-          (*scores)[i] = component::localize_detail::pool_model_score(
-              m, rows[k].data() + i * static_cast<std::size_t>(nf));
+        score_rows(m, rows[k], nf, scores);
       };
       LocalizeConfig trial = best;
       trial.variant_support = 0.0f;
@@ -823,6 +1024,130 @@ int localize_main(int argc, char** argv) {
         if (!m) return 1;
         best = trial;
         best.pool_model = std::move(*m);
+      }
+      // 6. The learned box refinement (LocalizeConfig::refine_model), stage after stage (at most
+      // --refine-stages): per edge, regression trees from each pooled box's pool features and
+      // edge_features() to the shift that would move that edge onto its best GT box's (boxes
+      // with best IoU >= --refine-min-iou), fitted on one half of the images and applied on the
+      // other under the pool model's cross-validated scores. A stage is kept if that raises the
+      // pooled objective; the next stage learns from the boxes the stage moved (on the images
+      // its trees did not see). Then soft-NMS is chosen again on the moved boxes. Each stage's
+      // file trees are fitted on all images.
+      if (keep && refine_stages > 0) {
+        const auto tr = std::chrono::steady_clock::now();
+        RefineSetup rs;
+        rs.nf = nf;
+        rs.nr = component::refine_feature_count(nm);
+        rs.min_iou = refine_min_iou;
+        rs.params.objective = TreeObjective::kSquaredError;
+        rs.params.rounds = refine_rounds;
+        rs.params.max_depth = refine_depth;
+        rs.params.eta = refine_eta;
+        LocalizeConfig plain = best;  // the configuration alone: its maps' summed-area tables
+        plain.variants.clear();
+        plain.pool_model = {};
+        auto loc = component::Localizer::configure(plain, s, 1);
+        if (!loc) {
+          std::fprintf(stderr, "%s: refine: %s\n", tag, loc.error().message.c_str());
+          return 1;
+        }
+        std::vector<std::vector<component::Box>> cur(cache.size());
+        for (std::size_t k = 0; k < cache.size(); ++k) {
+          build_pool(members, k, &pl);
+          cur[k] = pl.boxes;
+        }
+        const double before_refine = current;
+        double stage_obj = current;
+        nlohmann::ordered_json stages = nlohmann::ordered_json::array();
+        std::vector<component::PoolModel> kept_models;
+        for (int stage = 0; stage < refine_stages; ++stage) {
+          const RefineStage st = refine_stage(cur, rows, rs, *loc, cache, *gt);
+          std::vector<std::vector<component::Box>> moved(cache.size());
+          for (int h = 0; h < 2; ++h) {
+            auto m = fit_refine(st, fold[1 - h], rs);
+            if (!m) {
+              std::fprintf(stderr, "%s: refine: %s\n", tag, m.error().message.c_str());
+              return 1;
+            }
+            for (std::size_t k = 0; k < cache.size(); ++k)
+              if (fold[h][k]) moved[k] = apply_refine(*m, st, k, rs, cache[k]);
+          }
+          const double obj =
+              pooled_cv_objective(members, best, fold, cache, *gt, &pick_scores, &moved);
+          const bool better = obj > stage_obj + 1e-9 || (refine_force && stage == 0);
+          std::fprintf(stderr,
+                       "%s: refine: stage %d, %zu boxes to learn from -> pooled 2-fold AP + AP50 "
+                       "%.4f: %s\n",
+                       tag, stage + 1, st.trained, obj, better ? "kept" : "not kept");
+          stages.push_back({{"boxes", st.trained}, {"cv_objective", obj}, {"kept", better}});
+          if (!better) break;
+          stage_obj = obj;
+          auto m = fit_refine(st, std::vector<char>(cache.size(), 1), rs);
+          if (!m) return 1;
+          for (auto& e : *m) kept_models.push_back(std::move(e));
+          cur = std::move(moved);
+        }
+        // The pool trees again, now scoring the moved boxes (rows extended by the moved box's
+        // edge features and shifts, labels of the moved boxes), as the Localizer does with a
+        // refinement; the refinement is kept if that beats the pool without it.
+        double moved_obj = -1.0;
+        bool keep_refine = false;
+        if (!kept_models.empty()) {
+          std::vector<std::vector<float>> xrows;
+          std::vector<std::vector<double>> xlabels;
+          moved_pool_rows(members, cur, rows, nf, *loc, cache, *gt, &xrows, &xlabels);
+          const int nx = component::pool_model_feature_count(nm, true);
+          auto fit_moved = [&](const std::vector<char>& in) {
+            return fit_pool_trees(xrows, xlabels, in, nx, pool_rounds, pick_depth);
+          };
+          std::vector<std::vector<float>> xs(cache.size());
+          for (int h = 0; h < 2; ++h) {
+            auto m = fit_moved(fold[1 - h]);
+            if (!m) {
+              std::fprintf(stderr, "%s: refine: %s\n", tag, m.error().message.c_str());
+              return 1;
+            }
+            for (std::size_t k = 0; k < cache.size(); ++k)
+              if (fold[h][k]) score_rows(*m, xrows[k], nx, &xs[k]);
+          }
+          moved_obj = pooled_cv_objective(members, best, fold, cache, *gt, &xs, &cur);
+          keep_refine = moved_obj > before_refine + 1e-9 || refine_force;
+          std::fprintf(stderr,
+                       "%s: refine: %zu stage(s), the pool trees on the moved boxes -> pooled "
+                       "2-fold AP + AP50 %.4f: %s\n",
+                       tag, kept_models.size() / 4, moved_obj, keep_refine ? "kept" : "not kept");
+          if (keep_refine) {
+            current = moved_obj;
+            LocalizeConfig t3 = best;
+            for (double p : {0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0}) {
+              for (double iou : {0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.65, 0.7}) {
+                if (p == 0.0 && iou < 0.4) continue;
+                LocalizeConfig t4 = best;
+                t4.variant_soft = float(p), t4.variant_iou = float(iou);
+                const double obj = pooled_cv_objective(members, t4, fold, cache, *gt, &xs, &cur);
+                if (obj > current + 1e-9) t3 = t4, current = obj;
+              }
+            }
+            auto m = fit_moved(std::vector<char>(cache.size(), 1));
+            if (!m) return 1;
+            best = t3;
+            best.pool_model = std::move(*m);
+            best.refine_model = std::move(kept_models);
+          }
+        }
+        const double refine_s =
+            std::chrono::duration<double>(std::chrono::steady_clock::now() - tr).count();
+        std::fprintf(stderr,
+                     "%s: refine: %zu stage(s), pooled 2-fold AP + AP50 %.4f -> %.4f (soft-NMS "
+                     "power %g at IoU %g) (%.0f s)\n",
+                     tag, best.refine_model.size() / 4, before_refine, current, best.variant_soft,
+                     best.variant_iou, refine_s);
+        refine_info = {
+            {"features", rs.nr},         {"trees", refine_rounds},
+            {"max_depth", refine_depth}, {"eta", refine_eta},
+            {"min_iou", refine_min_iou}, {"cv_objective_before", before_refine},
+            {"stages", stages},          {"cv_objective_pool_trees_on_moved_boxes", moved_obj},
+            {"kept", keep_refine},       {"cv_objective_after", current}};
       }
       const double pool_s =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - tp).count();
@@ -877,6 +1202,7 @@ int localize_main(int argc, char** argv) {
                     {"rescore", rescore_info},
                     {"variants", variants_info},
                     {"pool_model", pool_info},
+                    {"refine_model", refine_info},
                     {"tool", "anomnovic-train localize"}};
   {
     std::ofstream f(out);

@@ -43,7 +43,8 @@ runtime::Result train(const std::vector<float>& x, int k, const std::vector<doub
   if (XGDMatrixSetFloatInfo(b->data, "label", label.data(), n)) return xgb_error("labels");
   if (XGBoosterCreate(&b->data, 1, &b->booster)) return xgb_error("booster");
   const std::pair<const char*, std::string> settings[] = {
-      {"objective", "binary:logistic"},
+      {"objective",
+       p.objective == TreeObjective::kLogistic ? "binary:logistic" : "reg:squarederror"},
       {"tree_method", "hist"},
       {"nthread", "1"},
       {"seed", std::to_string(p.seed)},
@@ -53,7 +54,7 @@ runtime::Result train(const std::vector<float>& x, int k, const std::vector<doub
       {"colsample_bytree", std::to_string(p.colsample_bytree)},
       {"min_child_weight", std::to_string(p.min_child_weight)},
       {"lambda", std::to_string(p.lambda)},
-      {"base_score", "0.5"},
+      {"base_score", p.objective == TreeObjective::kLogistic ? "0.5" : "0"},
       {"verbosity", "0"},
   };
   for (const auto& [key, value] : settings) {
@@ -82,16 +83,18 @@ runtime::Expected<component::PoolModel> fit_trees(const std::vector<float>& x, i
   } catch (const std::exception& e) {
     return make_error(Status::kInternal, std::string("XGBoost: its JSON model: ") + e.what());
   }
-  // learner.learner_model_param.base_score is a probability (binary:logistic); the margin
-  // starts at its logit. Each tree: left_children / right_children (-1 at a leaf),
-  // split_indices, split_conditions (the threshold, or the leaf value at a leaf).
+  // learner.learner_model_param.base_score is a probability for binary:logistic (the margin
+  // starts at its logit) and the starting value itself for reg:squarederror. Each tree:
+  // left_children / right_children (-1 at a leaf), split_indices, split_conditions (the threshold,
+  // or the leaf value at a leaf).
   try {
     const auto& learner = j.at("learner");
     const double base =
         std::stod(learner.at("learner_model_param").at("base_score").get<std::string>());
     component::PoolModel m;
     m.features = k;
-    m.base_margin = static_cast<float>(std::log(base / (1.0 - base)));
+    m.base_margin = static_cast<float>(
+        params.objective == TreeObjective::kLogistic ? std::log(base / (1.0 - base)) : base);
     for (const auto& tree : learner.at("gradient_booster").at("model").at("trees")) {
       const auto& left = tree.at("left_children");
       const auto& right = tree.at("right_children");

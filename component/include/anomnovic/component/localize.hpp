@@ -52,6 +52,9 @@
 //     model, every pooled box's score is first replaced by the model's score of its
 //     pool_features() (its score, how the other members' boxes overlap, contain or split it, its
 //     own step-11 features and its member), boosted trees that `anomnovic-train localize` fits.
+//     With a box refinement, every pooled box's edges first move by regression trees over its
+//     pool features and edge_features() (the maps in strips across each side), and the pool
+//     model scores the moved box (its row extended by the moved box's edge features and shifts).
 #pragma once
 
 #include <cstdint>
@@ -136,6 +139,31 @@ inline constexpr int kPoolOwnFeatures =
 inline constexpr int kPoolBaseFeatures = kPoolOwnFeatures + kRescoreFeatures;
 constexpr int pool_feature_count(int members) noexcept { return kPoolBaseFeatures + members; }
 
+// Step 12's box refinement (ours): four tree ensembles per stage (left, top, right, bottom edge;
+// regression trees, fitted by `anomnovic-train localize`) move each pooled box's edges. Their
+// features are the box's pool_features() row followed by kEdgeFeatures from edge_features() of
+// the box as the previous stages left it (refine_feature_count() in all): for each side,
+// kEdgeStrips strips parallel to it, each a tenth of the box's width (left / right sides) or
+// height (top / bottom) deep and as long as the box's side, starting kEdgeStripOffsets[k] box
+// sizes from the side (negative = outside the box, positive = inside); per strip the mean
+// anomaly probability, reconstruction error and table probability (the step-10 maps), -1 where the
+// strip lies off the map.
+inline constexpr int kEdgeStrips = 6;
+inline constexpr float kEdgeStripOffsets[kEdgeStrips] = {-0.3f, -0.2f, -0.1f, 0.0f, 0.1f, 0.2f};
+inline constexpr int kEdgeFeatures = 4 * kEdgeStrips * 3;
+constexpr int refine_feature_count(int members) noexcept {
+  return pool_feature_count(members) + kEdgeFeatures;
+}
+// An edge moves by at most this many box widths / heights.
+inline constexpr float kMaxEdgeShift = 0.5f;
+// With a box refinement the pool model scores the moved box: its row is the box's
+// pool_features() (of the boxes as pooled), then edge_features() of the moved box, then the
+// four edge shifts that moved it (moved_shifts()).
+inline constexpr int kMovedFeatures = kEdgeFeatures + 4;
+constexpr int pool_model_feature_count(int members, bool refine) noexcept {
+  return pool_feature_count(members) + (refine ? kMovedFeatures : 0);
+}
+
 // Every value is unknown upstream ([?] in models.md §3.4); the defaults are starting points to be
 // tuned on a trained model (docs/localization.md).
 struct LocalizeConfig {
@@ -204,10 +232,21 @@ struct LocalizeConfig {
   // Step 12's learned pool score: empty = off. Otherwise every pooled box's score becomes
   // pool_model_score() of its pool_features() before the NMS (in place of the agreement term,
   // which must then be 0). Needs the learned score (rescore) here and in every variant, and
-  // features == pool_feature_count(1 + variants.size()).
+  // features == pool_model_feature_count(1 + variants.size(), refine()).
   PoolModel pool_model;
+  // Step 12's learned box refinement: empty = off. Otherwise stages of four ensembles each
+  // (refine_model[4 * stage + e], e = 0 left, 1 top, 2 right, 3 bottom), at most
+  // kMaxRefineStages: each predicts from a pooled box's refine features (pool_features() of the
+  // box as pooled, then edge_features() of the box as the previous stages left it;
+  // refine_feature_count() in all) how far that edge moves, in units of the box's width (left,
+  // right) or height (top, bottom), positive = right / down, clamped to [-kMaxEdgeShift,
+  // kMaxEdgeShift]. The pool model then scores the moved box (its features then are
+  // pool_model_feature_count(members, true)); the NMS follows. Needs the pool model.
+  std::vector<PoolModel> refine_model;
+  bool refine() const noexcept { return !refine_model.empty(); }
 };
 inline constexpr int kMaxVariants = 32;
+inline constexpr int kMaxRefineStages = 4;
 
 // A connected component in map pixels (debug / tests): box [x0, x1) x [y0, y1).
 struct Component {
@@ -242,6 +281,9 @@ class Localizer {
   std::span<const Component> recon_components() const noexcept {
     return {comps_[1].data(), static_cast<std::size_t>(n_comps_[1])};
   }
+  // The last run's three summed-area tables of box_context() / edge_features() (anomaly
+  // probability, weighted reconstruction error, table probability), each (S + 1)^2.
+  std::span<const double> context_tables() const noexcept { return sat_; }
   // Over max_components in the last run (this configuration's and its variants').
   int dropped_components() const noexcept;
   int map_size() const noexcept { return size_; }
@@ -312,6 +354,7 @@ class Localizer {
   std::vector<Box> box_copy_;
   // Step 12 with a pool model: the pooled boxes' kRescoreFeatures and pool_features() rows.
   std::vector<float> pooled_features_, pool_features_;
+  std::vector<float> refine_row_;  // step 12 with box refinement: one box's refine features
 };
 
 // Building blocks (exposed for tests; all no-alloc, buffers supplied by the caller).
@@ -380,6 +423,19 @@ void pool_features(const Box* boxes, const std::uint8_t* member, const float* me
                    int n, int members, float frame_w, float frame_h, float* out) noexcept;
 // sigmoid(base_margin + the leaves model's trees reach for f, summed in float in tree order).
 float pool_model_score(const PoolModel& model, const float* f) noexcept;
+// base_margin + the leaves model's trees reach for f, summed in float in tree order (a regression
+// ensemble's prediction; pool_model_score() is its sigmoid).
+float tree_margin(const PoolModel& model, const float* f) noexcept;
+// The kEdgeFeatures of box b (frame pixels, frame_w x frame_h) on size x size maps, from the three
+// summed-area tables at sat + k stride of box_context(); the error means times inv_scale.
+void edge_features(const double* sat, std::size_t stride, int size, const Box& b, float frame_w,
+                   float frame_h, float inv_scale, float* out) noexcept;
+// The four edge shifts from box `from` to box `to` (left, top, right, bottom), in from's width /
+// height (at least 1e-3).
+void moved_shifts(const Box& from, const Box& to, float* out) noexcept;
+// Moves b's edges by shift[e] (left, top, right, bottom; clamped to +-kMaxEdgeShift) box widths /
+// heights, clipped to the frame; a box that would become empty keeps its edges.
+void shift_edges(const float shift[4], float frame_w, float frame_h, Box* b) noexcept;
 
 }  // namespace localize_detail
 

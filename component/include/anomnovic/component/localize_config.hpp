@@ -11,7 +11,9 @@
 // configuration (the others are inherited, whatever the key order); it is written that way too.
 // "pool_model" is false or the tree ensemble {"features": F, "base_margin": b, "trees":
 // [{"feature":
-// [...], "value": [...], "left": [...]}, ...]} (LocalizeConfig::pool_model).
+// [...], "value": [...], "left": [...]}, ...]} (LocalizeConfig::pool_model); "refine_model" is
+// false or an array of four such ensembles (LocalizeConfig::refine_model: left, top, right,
+// bottom).
 #pragma once
 
 #include <string>

@@ -19,7 +19,13 @@
 
 namespace anomnovic::training {
 
+enum class TreeObjective {
+  kLogistic,      // binary:logistic on labels in [0, 1]; the model's score is its sigmoid
+  kSquaredError,  // reg:squarederror; the prediction is component::localize_detail::tree_margin()
+};
+
 struct TreeFitParams {
+  TreeObjective objective = TreeObjective::kLogistic;
   int rounds = 1000;  // trees
   int max_depth = 6;
   double eta = 0.03;
@@ -34,8 +40,8 @@ runtime::Expected<component::PoolModel> fit_trees(const std::vector<float>& x, i
                                                   const std::vector<double>& y,
                                                   const TreeFitParams& params);
 
-// XGBoost's own prediction (probabilities) of a model fitted with the same data and parameters,
-// for the tests: fits again and predicts rows x (n x k).
+// XGBoost's own prediction (probabilities, or the regression's values) of a model fitted with the
+// same data and parameters, for the tests: fits again and predicts rows x (n x k).
 runtime::Expected<std::vector<float>> fit_and_predict_with_xgboost(const std::vector<float>& train,
                                                                    int k,
                                                                    const std::vector<double>& y,
