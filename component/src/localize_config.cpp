@@ -118,7 +118,8 @@ void append_float(std::string* out, float f) {
 // line each), for a value whose key (or array element) is indented by `indent` spaces in a
 // 2-space-indented document.
 std::string pool_model_text(const PoolModel& m, int indent = 2) {
-  const std::string in1 = "\n" + std::string(static_cast<std::size_t>(indent) + 2, ' ');
+  std::string in1(static_cast<std::size_t>(indent) + 3, ' ');  // a line break, then the indent
+  in1[0] = '\n';
   const std::string in2 = in1 + "  ";
   std::string s =
       "{" + in1 + "\"features\": " + std::to_string(m.features) + "," + in1 + "\"base_margin\": ";
@@ -259,13 +260,9 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
         return bad("false or an array of 4 tree ensembles (left, top, right, bottom) per stage");
       }
       for (std::size_t e = 0; e < v.size(); ++e) {
+        // (false for an element gives an empty ensemble, which configure rejects by name)
         auto m = parse_pool_model(v[e], source, "refine_model[" + std::to_string(e) + "]");
         if (!m) return m.error();
-        if (m->empty()) {
-          return make_error(Status::kInvalidArgument,
-                            source + ": \"refine_model[" + std::to_string(e) +
-                                "]\": expected a tree ensemble, got false");
-        }
         c.refine_model.push_back(std::move(*m));
       }
     } else if (k == "variants") {

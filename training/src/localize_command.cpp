@@ -102,6 +102,32 @@ struct RescoreData {
   std::vector<double> label;
 };
 
+// The GT box of `image` with the highest box IoU with b (the last of equals), and that IoU (0 and
+// null without one).
+struct GtMatch {
+  double iou = 0.0;
+  const std::array<double, 4>* box = nullptr;
+};
+GtMatch best_gt(const std::array<double, 4>& b, std::int64_t image,
+                const component::CocoGroundTruth& gt) {
+  GtMatch m;
+  for (const auto& a : gt.annotations) {
+    if (a.image_id != image) continue;
+    const double v = component::coco_box_iou(b, a.bbox, a.iscrowd);
+    if (v >= m.iou) m.iou = v, m.box = &a.bbox;
+  }
+  return m;
+}
+
+// The soft label of a box whose best GT IoU is `iou`: the fraction of the COCO IoU thresholds
+// 0.50, 0.55, ..., 0.95 it meets (AP averages over the same ten).
+double soft_label(double iou) {
+  static const auto thresholds = component::coco_iou_thresholds();
+  int met = 0;
+  for (double t : thresholds) met += iou >= t;
+  return met / static_cast<double>(thresholds.size());
+}
+
 RescoreData collect_rescore_data(LocalizeConfig lc, int size, const std::vector<Cached>& cache,
                                  const component::CocoGroundTruth& gt) {
   RescoreData d;
@@ -112,7 +138,6 @@ RescoreData collect_rescore_data(LocalizeConfig lc, int size, const std::vector<
   if (!loc) return d;
   std::vector<component::Box> boxes(static_cast<std::size_t>(cap));
   float f[component::kRescoreFeatures];
-  const auto thresholds = component::coco_iou_thresholds();
   for (std::size_t k = 0; k < cache.size(); ++k) {
     const Cached& c = cache[k];
     const int n = loc->run(c.out.data(), c.in.data(), c.width, c.height, boxes.data());
@@ -125,17 +150,10 @@ RescoreData collect_rescore_data(LocalizeConfig lc, int size, const std::vector<
       det.category_id = 1;
       det.bbox = {b.x, b.y, b.w, b.h};
       det.score = b.score;
-      double best = 0.0;
-      for (const auto& a : gt.annotations) {
-        if (a.image_id == c.id)
-          best = std::max(best, component::coco_box_iou(det.bbox, a.bbox, a.iscrowd));
-      }
-      int met = 0;
-      for (double t : thresholds) met += best >= t;
       d.dets.push_back(det);
       d.image.push_back(k);
       d.features.insert(d.features.end(), f, f + component::kRescoreFeatures);
-      d.label.push_back(met / static_cast<double>(thresholds.size()));
+      d.label.push_back(soft_label(best_gt(det.bbox, c.id, gt).iou));
     }
   }
   return d;
@@ -307,6 +325,29 @@ double pooled_cv_objective(const std::vector<const ScoredBoxes*>& members,
   return objective;
 }
 
+// Soft-NMS for the pool (variant_soft {0, 0.5, ..., 6} x variant_iou {0, ..., 0.7}; greedy NMS
+// only from IoU 0.4) chosen on the pooled objective with the given pool scores and boxes: returns
+// cfg with the best pair, *objective raised to its value (cfg's own pair stays unless a trial
+// beats *objective).
+LocalizeConfig choose_soft_nms(const std::vector<const ScoredBoxes*>& members, LocalizeConfig cfg,
+                               const std::vector<char> fold[2], const std::vector<Cached>& cache,
+                               const component::CocoGroundTruth& gt,
+                               const std::vector<std::vector<float>>* pool_scores,
+                               const std::vector<std::vector<component::Box>>* pool_boxes,
+                               double* objective) {
+  LocalizeConfig chosen = cfg;
+  for (double p : {0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0}) {
+    for (double iou : {0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.65, 0.7}) {
+      if (p == 0.0 && iou < 0.4) continue;  // greedy NMS at low IoU loses neighbours
+      cfg.variant_soft = float(p), cfg.variant_iou = float(iou);
+      const double obj =
+          pooled_cv_objective(members, cfg, fold, cache, gt, pool_scores, pool_boxes);
+      if (obj > *objective + 1e-9) chosen = cfg, *objective = obj;
+    }
+  }
+  return chosen;
+}
+
 // Step 5's boosted trees (binary:logistic, `rounds` trees of `depth`) fitted on the rows (k
 // features each) and soft labels of the images with in[image].
 runtime::Expected<component::PoolModel> fit_pool_trees(
@@ -351,6 +392,17 @@ struct RefineStage {
   std::size_t trained = 0;
 };
 
+// A refine row's tail: edge_features() of b (frame pixels of c) on the maps of c, which loc's
+// last run() read.
+void box_edge_features(const component::Localizer& loc, const Cached& c, const component::Box& b,
+                       float* out) {
+  const int s = loc.map_size();
+  component::localize_detail::edge_features(
+      loc.context_tables().data(), static_cast<std::size_t>(s + 1) * (s + 1), s, b,
+      static_cast<float>(c.width), static_cast<float>(c.height), 1.0f / loc.config().recon_scale,
+      out);
+}
+
 RefineStage refine_stage(const std::vector<std::vector<component::Box>>& boxes,
                          const std::vector<std::vector<float>>& pool_rows, const RefineSetup& rs,
                          component::Localizer& loc, const std::vector<Cached>& cache,
@@ -359,8 +411,6 @@ RefineStage refine_stage(const std::vector<std::vector<component::Box>>& boxes,
   st.boxes = boxes;
   st.rows.resize(cache.size());
   st.target.resize(cache.size());
-  const int s = loc.map_size();
-  const std::size_t stride = static_cast<std::size_t>(s + 1) * (s + 1);
   const std::size_t nf = static_cast<std::size_t>(rs.nf), nr = static_cast<std::size_t>(rs.nr);
   const double lim = component::kMaxEdgeShift;
   component::Box one;
@@ -374,18 +424,10 @@ RefineStage refine_stage(const std::vector<std::vector<component::Box>>& boxes,
       float* row = st.rows[k].data() + i * nr;
       std::copy_n(pool_rows[k].data() + i * nf, nf, row);
       const component::Box& b = boxes[k][i];
-      component::localize_detail::edge_features(
-          loc.context_tables().data(), stride, s, b, static_cast<float>(c.width),
-          static_cast<float>(c.height), 1.0f / loc.config().recon_scale, row + nf);
-      const std::array<double, 4> bb = {b.x, b.y, b.w, b.h};
-      double best = rs.min_iou;
-      const std::array<double, 4>* g = nullptr;
-      for (const auto& a : gt.annotations) {
-        if (a.image_id != c.id) continue;
-        const double v = component::coco_box_iou(bb, a.bbox, a.iscrowd);
-        if (v >= best) best = v, g = &a.bbox;
-      }
-      if (!g || b.w <= 0.0f || b.h <= 0.0f) continue;
+      box_edge_features(loc, c, b, row + nf);
+      const GtMatch match = best_gt({b.x, b.y, b.w, b.h}, c.id, gt);
+      const std::array<double, 4>* g = match.box;
+      if (!g || match.iou < rs.min_iou || b.w <= 0.0f || b.h <= 0.0f) continue;
       float* t = st.target[k].data() + i * 4;
       t[0] = static_cast<float>(std::clamp(((*g)[0] - b.x) / b.w, -lim, lim));
       t[1] = static_cast<float>(std::clamp(((*g)[1] - b.y) / b.h, -lim, lim));
@@ -450,9 +492,6 @@ void moved_pool_rows(const std::vector<const ScoredBoxes*>& members,
                      std::vector<std::vector<double>>* labels) {
   const int nm = static_cast<int>(members.size());
   const std::size_t nx = static_cast<std::size_t>(component::pool_model_feature_count(nm, true));
-  const int s = loc.map_size();
-  const std::size_t stride = static_cast<std::size_t>(s + 1) * (s + 1);
-  const auto thresholds = component::coco_iou_thresholds();
   rows->assign(cache.size(), {});
   labels->assign(cache.size(), {});
   Pool pl;
@@ -467,17 +506,9 @@ void moved_pool_rows(const std::vector<const ScoredBoxes*>& members,
       float* row = (*rows)[k].data() + i * nx;
       std::copy_n(pool_rows[k].data() + i * static_cast<std::size_t>(nf), nf, row);
       const component::Box& b = moved[k][i];
-      component::localize_detail::edge_features(
-          loc.context_tables().data(), stride, s, b, static_cast<float>(c.width),
-          static_cast<float>(c.height), 1.0f / loc.config().recon_scale, row + nf);
+      box_edge_features(loc, c, b, row + nf);
       component::localize_detail::moved_shifts(pl.boxes[i], b, row + nf + component::kEdgeFeatures);
-      const std::array<double, 4> bb = {b.x, b.y, b.w, b.h};
-      double iou = 0.0;
-      for (const auto& a : gt.annotations)
-        if (a.image_id == c.id) iou = std::max(iou, component::coco_box_iou(bb, a.bbox, a.iscrowd));
-      int met = 0;
-      for (double t : thresholds) met += iou >= t;
-      (*labels)[k].push_back(met / static_cast<double>(thresholds.size()));
+      (*labels)[k].push_back(soft_label(best_gt({b.x, b.y, b.w, b.h}, c.id, gt).iou));
     }
   }
 }
@@ -1011,15 +1042,7 @@ int localize_main(int argc, char** argv) {
       const bool keep = pool_force || pick_obj > current + 1e-9;
       if (keep) {
         current = pick_obj;
-        for (double p : {0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0}) {
-          for (double iou : {0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.65, 0.7}) {
-            if (p == 0.0 && iou < 0.4) continue;  // greedy NMS at low IoU loses neighbours
-            LocalizeConfig t2 = trial;
-            t2.variant_soft = float(p), t2.variant_iou = float(iou);
-            const double obj = pooled_cv_objective(members, t2, fold, cache, *gt, &pick_scores);
-            if (obj > current + 1e-9) trial = t2, current = obj;
-          }
-        }
+        trial = choose_soft_nms(members, trial, fold, cache, *gt, &pick_scores, nullptr, &current);
         auto m = fit_on(std::vector<char>(cache.size(), 1), pick_depth);
         if (!m) return 1;
         best = trial;
@@ -1118,16 +1141,8 @@ int localize_main(int argc, char** argv) {
                        tag, kept_models.size() / 4, moved_obj, keep_refine ? "kept" : "not kept");
           if (keep_refine) {
             current = moved_obj;
-            LocalizeConfig t3 = best;
-            for (double p : {0.0, 0.5, 1.0, 2.0, 3.0, 4.0, 6.0}) {
-              for (double iou : {0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.65, 0.7}) {
-                if (p == 0.0 && iou < 0.4) continue;
-                LocalizeConfig t4 = best;
-                t4.variant_soft = float(p), t4.variant_iou = float(iou);
-                const double obj = pooled_cv_objective(members, t4, fold, cache, *gt, &xs, &cur);
-                if (obj > current + 1e-9) t3 = t4, current = obj;
-              }
-            }
+            const LocalizeConfig t3 =
+                choose_soft_nms(members, best, fold, cache, *gt, &xs, &cur, &current);
             auto m = fit_moved(std::vector<char>(cache.size(), 1));
             if (!m) return 1;
             best = t3;
