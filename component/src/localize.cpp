@@ -262,6 +262,38 @@ void pool_support(Box* boxes, const std::uint8_t* member, int n, int members, fl
   }
 }
 
+namespace {
+// The highest min(s_u, s_v) over two of boxes[parts[0, np)] whose IoU is < 0.05 (0 without such a
+// pair): a box holding two separately found objects (pool and ranking features).
+double split_pair(const Box* boxes, const int* parts, int np) noexcept {
+  double split = 0.0;
+  for (int u = 0; u < np; ++u) {
+    for (int v = u + 1; v < np; ++v) {
+      if (box_iou(boxes[parts[u]], boxes[parts[v]]) < 0.05)
+        split = std::max<double>(split, std::min(boxes[parts[u]].score, boxes[parts[v]].score));
+    }
+  }
+  return split;
+}
+
+// in_split: column `in` of each box's row (`stride` floats) becomes the highest column `split`
+// of its containers' rows (boxes it is a part of).
+void fill_in_split(const Box* boxes, int n, std::size_t stride, std::size_t split, std::size_t in,
+                   float* out) noexcept {
+  for (int i = 0; i < n; ++i) {
+    const double area = box_area(boxes[i]);
+    float best = 0.0f;
+    for (int j = 0; j < n; ++j) {
+      if (j == i) continue;
+      const Overlap o = overlap(boxes[i], area, boxes[j]);
+      if (is_part(o.inter, area, o.area))
+        best = std::max(best, out[static_cast<std::size_t>(j) * stride + split]);
+    }
+    out[static_cast<std::size_t>(i) * stride + in] = best;
+  }
+}
+}  // namespace
+
 void pool_features(const Box* boxes, const std::uint8_t* member, const float* member_features,
                    int n, int members, float frame_w, float frame_h, float* out) noexcept {
   constexpr int kMaxParts = 32;
@@ -292,14 +324,7 @@ void pool_features(const Box* boxes, const std::uint8_t* member, const float* me
       }
       if (is_part(inter, area, carea)) cont_sum += sj, cont_max = std::max(cont_max, sj);
     }
-    double split = 0.0;
-    for (int u = 0; u < np; ++u) {
-      for (int v = u + 1; v < np; ++v) {
-        if (box_iou(boxes[parts[u]], boxes[parts[v]]) < 0.05) {
-          split = std::max<double>(split, std::min(boxes[parts[u]].score, boxes[parts[v]].score));
-        }
-      }
-    }
+    const double split = split_pair(boxes, parts, np);
     const double sc = std::clamp(static_cast<double>(b.score), 1e-6, 1.0 - 1e-6);
     float* f = out + static_cast<std::size_t>(i) * nf;
     f[0] = static_cast<float>(std::log(sc / (1.0 - sc)));
@@ -318,17 +343,74 @@ void pool_features(const Box* boxes, const std::uint8_t* member, const float* me
     std::fill_n(f + kPoolBaseFeatures, members, 0.0f);
     f[kPoolBaseFeatures + member[i]] = 1.0f;
   }
+  fill_in_split(boxes, n, static_cast<std::size_t>(nf), 8, 10, out);
+}
+
+void rank_features(const Box* boxes, int n, float frame_w, float frame_h, float* out) noexcept {
+  constexpr int kMaxParts = 32;
+  constexpr std::size_t nf = kRankFeatures;
+  const double frame = std::max(1.0, static_cast<double>(frame_w) * frame_h);
+  double top = 0.0;
+  for (int i = 0; i < n; ++i) top = std::max<double>(top, boxes[i].score);
   for (int i = 0; i < n; ++i) {
-    const double area = box_area(boxes[i]);
-    float in_split = 0.0f;
+    const Box& b = boxes[i];
+    const double area = box_area(b), s = b.score;
+    int rank = 0, higher03 = 0, cont_higher = 0, cluster = 0, np = 0, leader = -1;
+    int parts[kMaxParts];
+    double dup07 = 0, dup05 = 0, dup03 = 0, cont_max = 0, parts_max = 0, parts_sum = 0;
+    double leader_iou = 0, leader_inter = 0, leader_area = 0;
     for (int j = 0; j < n; ++j) {
       if (j == i) continue;
-      const Overlap o = overlap(boxes[i], area, boxes[j]);
-      if (is_part(o.inter, area, o.area))
-        in_split = std::max(in_split, out[static_cast<std::size_t>(j) * nf + 8]);
+      const auto [inter, carea, iou] = overlap(b, area, boxes[j]);
+      const double sj = boxes[j].score;
+      const bool above = sj > s || (sj == s && j < i);
+      rank += above;
+      if (iou > 0.7) {
+        dup07 = std::max(dup07, sj);
+      } else if (iou > 0.5) {
+        dup05 = std::max(dup05, sj);
+      } else if (iou > 0.3) {
+        dup03 = std::max(dup03, sj);
+      }
+      if (iou > 0.5) ++cluster;
+      if (above && iou > 0.3) ++higher03;
+      if (is_part(inter, area, carea)) {
+        cont_max = std::max(cont_max, sj);
+        cont_higher += above;
+      }
+      if (is_part(inter, carea, area)) {
+        parts_max = std::max(parts_max, sj), parts_sum += sj;
+        if (sj > 0.05 && np < kMaxParts) parts[np++] = j;
+      }
+      if (above && iou > 0.1 && (leader < 0 || sj > boxes[leader].score)) {
+        leader = j, leader_iou = iou, leader_inter = inter, leader_area = carea;
+      }
     }
-    out[static_cast<std::size_t>(i) * nf + 10] = in_split;
+    const double split = split_pair(boxes, parts, np);
+    float* f = out + static_cast<std::size_t>(i) * nf;
+    f[0] = static_cast<float>(s);
+    f[1] = static_cast<float>(top > 0.0 ? s / top : 0.0);
+    f[2] = static_cast<float>(rank / 10.0);
+    f[3] = static_cast<float>(dup07);
+    f[4] = static_cast<float>(dup05);
+    f[5] = static_cast<float>(dup03);
+    f[6] = static_cast<float>(higher03 / 10.0);
+    f[7] = static_cast<float>(cont_max);
+    f[8] = static_cast<float>(cont_higher / 10.0);
+    f[9] = static_cast<float>(parts_max);
+    f[10] = static_cast<float>(parts_sum);
+    f[11] = static_cast<float>(split);
+    f[12] = 0.0f;  // in_split: below, once every box's split_pair is known
+    f[13] = static_cast<float>(leader_iou);
+    f[14] = leader >= 0 ? boxes[leader].score : 0.0f;
+    f[15] = static_cast<float>(area > 0.0 ? leader_inter / area : 0.0);
+    f[16] = static_cast<float>(
+        leader >= 0 && area > 0.0 && leader_area > 0.0 ? std::log(area / leader_area) : 0.0);
+    f[17] = static_cast<float>(std::log(area / frame + 1e-6));
+    f[18] = static_cast<float>(cluster / 10.0);
+    f[19] = std::log(std::max(b.w, 1.0f) / std::max(b.h, 1.0f));
   }
+  fill_in_split(boxes, n, nf, 11, 12, out);
 }
 
 namespace {
@@ -518,10 +600,12 @@ runtime::Result check_pool_model(const LocalizeConfig& cfg) {
       return pool_error(": needs the learned score (rescore) in every variant; variants[" +
                         std::to_string(v) + "] has none");
     }
-    if (!cfg.variants[v].pool_model.empty() || cfg.variants[v].refine()) {
+    if (!cfg.variants[v].pool_model.empty() || cfg.variants[v].refine() ||
+        !cfg.variants[v].rank_model.empty()) {
       return runtime::make_error(Status::kInvalidArgument,
                                  field("variants[") + std::to_string(v) +
-                                     "]: a variant has no pool model or box refinement of its own");
+                                     "]: a variant has no pool model, box refinement or ranking "
+                                     "of its own");
     }
   }
   if (cfg.variant_support != 0.0f) {
@@ -539,6 +623,21 @@ runtime::Result check_pool_model(const LocalizeConfig& cfg) {
                       "), got " + std::to_string(m.features));
   }
   return check_trees(m, "pool_model");
+}
+
+// The learned ranking: none, or one ensemble over kRankFeatures on top of a pool model.
+runtime::Result check_rank_model(const LocalizeConfig& cfg) {
+  const PoolModel& m = cfg.rank_model;
+  if (m.empty()) {
+    if (!m.nodes.empty()) return tree_error("rank_model", ".nodes: nodes without trees");
+    return {};
+  }
+  if (cfg.pool_model.empty()) return tree_error("rank_model", ": needs the pool model");
+  if (m.features != kRankFeatures) {
+    return tree_error("rank_model", ".features: expected " + std::to_string(kRankFeatures) +
+                                        " ranking features, got " + std::to_string(m.features));
+  }
+  return check_trees(m, "rank_model");
 }
 
 // The box refinement: none, or stages of four ensembles over refine_feature_count() features
@@ -662,6 +761,7 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
 
   if (auto r = check_pool_model(cfg); !r) return r.error();
   if (auto r = check_refine_model(cfg); !r) return r.error();
+  if (auto r = check_rank_model(cfg); !r) return r.error();
 
   Localizer l;
   l.cfg_ = cfg;
@@ -748,6 +848,7 @@ runtime::Expected<Localizer> Localizer::configure(const LocalizeConfig& cfg, int
   if (cfg.refine()) {
     l.refine_row_.assign(static_cast<std::size_t>(cfg.pool_model.features), 0.0f);
   }
+  if (!cfg.rank_model.empty()) l.rank_rows_.assign(l.pooled_.size() * kRankFeatures, 0.0f);
   return l;
 }
 
@@ -994,6 +1095,15 @@ int Localizer::run(const float* mae_out, const float* mae_in, int frame_w, int f
                                        row + nf);
         localize_detail::moved_shifts(pooled, b, row + nf + kEdgeFeatures);
         b.score = localize_detail::pool_model_score(cfg_.pool_model, row);
+      }
+    }
+    if (!cfg_.rank_model.empty()) {
+      // Every box's ranking row reads every box's pool-model score: all rows first.
+      localize_detail::rank_features(pooled_.data(), n, static_cast<float>(frame_w),
+                                     static_cast<float>(frame_h), rank_rows_.data());
+      for (int i = 0; i < n; ++i) {
+        pooled_[i].score = localize_detail::pool_model_score(
+            cfg_.rank_model, rank_rows_.data() + static_cast<std::size_t>(i) * kRankFeatures);
       }
     }
   } else if (cfg_.variant_support > 0.0f) {

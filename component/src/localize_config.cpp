@@ -152,6 +152,7 @@ std::string pool_model_text(const PoolModel& m, int indent = 2) {
 
 constexpr const char* kPoolPlaceholder = "@pool_model@";
 constexpr const char* kRefinePlaceholder = "@refine_model@";
+constexpr const char* kRankPlaceholder = "@rank_model@";
 
 }  // namespace
 
@@ -252,6 +253,10 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
       auto m = parse_pool_model(v, source);
       if (!m) return m.error();
       c.pool_model = std::move(*m);
+    } else if (k == "rank_model") {
+      auto m = parse_pool_model(v, source, "rank_model");
+      if (!m) return m.error();
+      c.rank_model = std::move(*m);
     } else if (k == "refine_model") {
       // false, or the ensembles: four (left, top, right, bottom) per stage.
       c.refine_model.clear();
@@ -321,6 +326,7 @@ Expected<LocalizeConfig> parse_localize_config(const std::string& text, const st
     LocalizeConfig parent = c;
     parent.pool_model = {};  // the pool's own, not inherited
     parent.refine_model.clear();
+    parent.rank_model = {};
     for (std::size_t i = 0; i < variants->size(); ++i) {
       const Json& v = (*variants)[i];
       const std::string at = source + ": \"variants\"[" + std::to_string(i) + "]";
@@ -410,6 +416,11 @@ Json to_json(const LocalizeConfig& c) {
   } else {
     j["refine_model"] = false;
   }
+  if (c.rank_model.empty()) {
+    j["rank_model"] = false;
+  } else {
+    j["rank_model"] = kRankPlaceholder;
+  }
   // Each variant as the fields in which it differs from this configuration.
   Json vs = Json::array();
   for (const LocalizeConfig& v : c.variants) {
@@ -418,7 +429,7 @@ Json to_json(const LocalizeConfig& c) {
     for (auto it = vj.begin(); it != vj.end(); ++it) {
       // The pool's own fields.
       if (it.key().rfind("variant", 0) == 0 || it.key() == "pool_model" ||
-          it.key() == "refine_model")
+          it.key() == "refine_model" || it.key() == "rank_model")
         continue;
       if (j.at(it.key()) != it.value()) diff[it.key()] = it.value();
     }
@@ -442,6 +453,12 @@ std::string localize_config_to_json(const LocalizeConfig& c, const std::string& 
     const std::size_t at = text.find(placeholder);
     if (at != std::string::npos)
       text.replace(at, placeholder.size(), pool_model_text(c.pool_model));
+  }
+  if (!c.rank_model.empty()) {
+    const std::string placeholder = std::string("\"") + kRankPlaceholder + "\"";
+    const std::size_t at = text.find(placeholder);
+    if (at != std::string::npos)
+      text.replace(at, placeholder.size(), pool_model_text(c.rank_model));
   }
   if (c.refine()) {
     const std::string placeholder = std::string("\"") + kRefinePlaceholder + "\"";

@@ -64,15 +64,15 @@ TEST(ShippedModel, DetectAndEvalOnFreshTestScenes) {
   EXPECT_GE(ap50, kMinAp50);
   EXPECT_GE(ap, kMinAp);
 
-  // The tuner's steps 3-6 (--init the shipped thresholds, --passes 0): it refits the learned
-  // score, the variants, the pool model and the box refinement on these scenes, and the AP it
-  // reports for the config it writes is what detect + eval measure with that file (the tuner's box
-  // features and the Localizer's are the same).
+  // The tuner's steps 3-7 (--init the shipped thresholds, --passes 0): it refits the learned
+  // score, the variants, the pool model, the box refinement and the ranking on these scenes, and
+  // the AP it reports for the config it writes is what detect + eval measure with that file (the
+  // tuner's box features and the Localizer's are the same).
   const std::string tuned = (tmp / "tuned.json").string();
   r = run_command(std::string(ANOMNOVIC_TRAIN_PATH) + " localize --mae " + model + " --set " + set +
                   " --init " + model +
-                  "/localize.json --passes 0 --pool-force --refine-force --out " + tuned +
-                  " --threads 2");
+                  "/localize.json --passes 0 --pool-force --refine-force --rank-force --out " +
+                  tuned + " --threads 2");
   ASSERT_EQ(r.exit_code, 0) << r.output;
   nlohmann::json t;
   std::ifstream(tuned) >> t;
@@ -103,6 +103,9 @@ TEST(ShippedModel, DetectAndEvalOnFreshTestScenes) {
   ASSERT_TRUE(t["refine_model"].is_array()) << t["_tuned_on"].dump();
   EXPECT_GE(t["refine_model"].size(), 4u);
   EXPECT_EQ(t["refine_model"].size() % 4, 0u);
+  // And the learned ranking (step 7; --rank-force keeps it): the Localizer ranks as the tuner did.
+  EXPECT_TRUE(t["rank_model"].is_object()) << t["_tuned_on"].dump();
+  EXPECT_TRUE(t["_tuned_on"]["rank_model"]["kept"].get<bool>());
   EXPECT_NEAR(e2["stats"]["AP"].get<double>(), t["_tuned_on"]["AP"].get<double>(), 1e-6);
   EXPECT_NEAR(e2["stats"]["AP50"].get<double>(), t["_tuned_on"]["AP50"].get<double>(), 1e-6);
   fs::remove_all(tmp);

@@ -880,24 +880,38 @@ TEST(LocalizeScore, PoolModelScoreWalksTheTrees) {
   EXPECT_FLOAT_EQ(ld::pool_model_score(m, at), 1.0f / (1.0f + std::exp(-(0.1f - 1.0f + 0.25f))));
 }
 
-// The pool model replaces the pooled boxes' scores. One tree on the "member 1" indicator
-// (x < 0.5 -> leaf +1, else -1): the configuration's boxes rise, the variant's fall, so the
-// configuration's copy of the shared box is kept and the variant's own box follows, low. On the
-// "member 0" indicator the roles swap.
-TEST(Localize, PoolModelScoresThePooledBoxes) {
-  Maps m(64);
-  m.anomaly(2, 2, 10, 10, 3.0f);    // found by both members
-  m.anomaly(30, 30, 42, 40, 1.0f);  // only by the loose variant
+// Two blobs on a 64 map: one that both pool members find, one only the loose variant finds; the
+// configuration (strict) and its variant (loose) with a constant learned score (0.5) and a pool
+// model of one tree on the "member 1" indicator.
+struct TwoMemberPool {
+  Maps m{64};
+  LocalizeConfig both;
+};
+TwoMemberPool two_member_pool() {
+  TwoMemberPool p;
+  p.m.anomaly(2, 2, 10, 10, 3.0f);    // found by both members
+  p.m.anomaly(30, 30, 42, 40, 1.0f);  // only by the loose variant
   LocalizeConfig strict = small_config();
   strict.anomaly_threshold = 0.9f;
   strict.rescore = true;  // a constant learned score: 0.5
   LocalizeConfig loose = strict;
   loose.anomaly_threshold = 0.6f;
-  LocalizeConfig both = strict;
-  both.variants.push_back(loose);
-  both.pool_model = two_tree_model(pool_feature_count(2), kPoolBaseFeatures + 1);
-  const float hi = 1.0f / (1.0f + std::exp(-(0.1f + 1.0f + 0.25f)));
-  const float lo = 1.0f / (1.0f + std::exp(-(0.1f - 1.0f + 0.25f)));
+  p.both = strict;
+  p.both.variants.push_back(loose);
+  p.both.pool_model = two_tree_model(pool_feature_count(2), kPoolBaseFeatures + 1);
+  return p;
+}
+// two_tree_model()'s score on either side of its split.
+const float kTreeHi = 1.0f / (1.0f + std::exp(-(0.1f + 1.0f + 0.25f)));
+const float kTreeLo = 1.0f / (1.0f + std::exp(-(0.1f - 1.0f + 0.25f)));
+
+// The pool model replaces the pooled boxes' scores. One tree on the "member 1" indicator
+// (x < 0.5 -> leaf +1, else -1): the configuration's boxes rise, the variant's fall, so the
+// configuration's copy of the shared box is kept and the variant's own box follows, low. On the
+// "member 0" indicator the roles swap.
+TEST(Localize, PoolModelScoresThePooledBoxes) {
+  auto [m, both] = two_member_pool();
+  const float hi = kTreeHi, lo = kTreeLo;
   Localizer l = make(both, 64);
   Box out[16];
   ASSERT_EQ(l.run(m.out.data(), m.in.data(), 128, 128, out), 2);
@@ -1053,17 +1067,7 @@ TEST(LocalizeScore, ShiftEdgesMovesClampsAndClips) {
 // The box refinement moves each pooled box by its four ensembles' predictions from its pool
 // features and edge features, before the NMS; the scores stay the pool model's.
 TEST(Localize, BoxRefinementMovesThePooledBoxes) {
-  Maps m(64);
-  m.anomaly(2, 2, 10, 10, 3.0f);
-  m.anomaly(30, 30, 42, 40, 1.0f);
-  LocalizeConfig strict = small_config();
-  strict.anomaly_threshold = 0.9f;
-  strict.rescore = true;
-  LocalizeConfig loose = strict;
-  loose.anomaly_threshold = 0.6f;
-  LocalizeConfig both = strict;
-  both.variants.push_back(loose);
-  both.pool_model = two_tree_model(pool_feature_count(2), kPoolBaseFeatures + 1);
+  auto [m, both] = two_member_pool();
   Localizer plain = make(both, 64);
   Box ref[16], out[16];
   const int n = plain.run(m.out.data(), m.in.data(), 128, 128, ref);
@@ -1121,8 +1125,7 @@ TEST(Localize, BoxRefinementMovesThePooledBoxes) {
   for (int i = 0; i < n; ++i) EXPECT_FLOAT_EQ(out[i].w, 1.25f * 1.25f * ref[i].w) << i;
   // The pool model sees the moved box: a tree on its left shift (-0.1 in `moved`) and one on
   // its bottom shift (+0.2), split at 0 instead of 0.5.
-  const float hi = 1.0f / (1.0f + std::exp(-(0.1f + 1.0f + 0.25f)));
-  const float lo = 1.0f / (1.0f + std::exp(-(0.1f - 1.0f + 0.25f)));
+  const float hi = kTreeHi, lo = kTreeLo;
   for (int e : {0, 3}) {
     LocalizeConfig seen = moved;
     seen.pool_model =
@@ -1190,7 +1193,114 @@ TEST(Localize, BoxRefinementErrorsNameTheField) {
   EXPECT_NE(err(c).find("refine_model: needs the pool model"), std::string::npos) << err(c);
   c = base;
   c.variants[0].refine_model.assign(4, constant_model(nr, 0.0f));
-  EXPECT_NE(err(c).find("variants[0]: a variant has no pool model or box refinement"),
+  EXPECT_NE(err(c).find("variants[0]: a variant has no pool model, box refinement or ranking"),
+            std::string::npos)
+      << err(c);
+}
+
+TEST(LocalizeScore, RankFeaturesOfKnownBoxes) {
+  // A holds B and C (disjoint parts); D is A cut short (IoU 0.9) and holds B and C too.
+  const Box boxes[4] = {box(0, 0, 100, 100, 0.8f), box(0, 0, 40, 40, 0.6f),
+                        box(60, 60, 40, 40, 0.5f), box(0, 0, 100, 90, 0.4f)};
+  std::vector<float> f(4 * kRankFeatures, -7.0f);
+  ld::rank_features(boxes, 4, 200.0f, 100.0f, f.data());
+  auto at = [&](int i, int k) { return f[static_cast<std::size_t>(i) * kRankFeatures + k]; };
+  ASSERT_EQ(kRankFeatures, 20);
+  const float log_a = std::log(0.5f + 1e-6f), log_b = std::log(0.08f + 1e-6f),
+              log_d = std::log(0.45f + 1e-6f);
+  const struct {
+    int box;
+    float f[20];
+  } want[3] = {
+      // A: the top box; D overlaps it at IoU 0.9; its parts B and C (0.6 + 0.5) are disjoint.
+      {0, {0.8f, 1, 0, 0.4f, 0, 0, 0, 0, 0, 0.6f, 1.1f, 0.5f, 0, 0, 0, 0, 0, log_a, 0.1f, 0}},
+      // B: second; inside A (scored higher) and D; its leader is A (IoU 0.16, all of B inside);
+      // both its containers split into B and C.
+      {1, {0.6f, 0.75f,           0.1f,  0, 0, 0, 0, 0.8f, 0.1f, 0, 0, 0, 0.5f, 0.16f, 0.8f,
+           1,    std::log(0.16f), log_b, 0, 0}},
+      // D: last; A above it at IoU 0.9 is its near-duplicate and its leader; wider than high.
+      {3, {0.4f, 0.5f, 0.3f, 0.8f, 0,    0, 0.1f,           0,     0,    0.6f,
+           1.1f, 0.5f, 0,    0.9f, 0.8f, 1, std::log(0.9f), log_d, 0.1f, std::log(100.0f / 90.0f)}},
+  };
+  for (const auto& w : want) {
+    for (int k = 0; k < kRankFeatures; ++k)
+      EXPECT_NEAR(at(w.box, k), w.f[k], 1e-6f) << w.box << " " << kRankFeatureNames[k];
+  }
+  // Equal scores: the earlier box ranks first; one box alone ranks first against itself.
+  const Box tie[2] = {box(0, 0, 10, 10, 0.5f), box(50, 50, 10, 10, 0.5f)};
+  std::vector<float> g(2 * kRankFeatures);
+  ld::rank_features(tie, 2, 200.0f, 100.0f, g.data());
+  EXPECT_EQ(g[2], 0.0f);
+  EXPECT_FLOAT_EQ(g[kRankFeatures + 2], 0.1f);
+  EXPECT_EQ(g[kRankFeatures + 13], 0.0f);  // IoU 0: no leader
+  ld::rank_features(tie, 1, 200.0f, 100.0f, g.data());
+  EXPECT_EQ(g[1], 1.0f);
+}
+
+// The learned ranking scores the pooled boxes again from the pool model's scores around them.
+// The pool model of PoolModelScoresThePooledBoxes (the configuration's boxes hi, the variant's
+// lo), then one tree on dup_07 (the best score of another box at IoU > 0.7, split at 0.5): the
+// configuration's shared box has the variant's copy (lo) on it and stays hi, the copy has the
+// configuration's (hi) and falls to lo, and the variant's own box, with no near-duplicate, rises
+// from lo to hi.
+TEST(Localize, RankModelScoresThePooledBoxesAgain) {
+  auto [m, both] = two_member_pool();
+  both.variant_iou = 1.0f;  // keep all three
+  const float hi = kTreeHi, lo = kTreeLo;
+  ASSERT_LT(lo, 0.5f);
+  ASSERT_GT(hi, 0.5f);
+  Box out[16];
+  Localizer l = make(both, 64);
+  ASSERT_EQ(l.run(m.out.data(), m.in.data(), 128, 128, out), 3);
+  EXPECT_FLOAT_EQ(out[1].score, lo);  // the variant's copy
+  EXPECT_FLOAT_EQ(out[1].x, 4.0f);
+  EXPECT_FLOAT_EQ(out[2].score, lo);  // the variant's own box, last
+  EXPECT_FLOAT_EQ(out[2].x, 60.0f);
+  LocalizeConfig ranked = both;
+  ranked.rank_model = two_tree_model(kRankFeatures, 3);
+  Localizer lr = make(ranked, 64);
+  ASSERT_EQ(lr.run(m.out.data(), m.in.data(), 128, 128, out), 3);
+  EXPECT_FLOAT_EQ(out[0].score, hi);
+  EXPECT_FLOAT_EQ(out[0].x, 4.0f);
+  EXPECT_FLOAT_EQ(out[1].score, hi);  // the variant's own box, risen
+  EXPECT_FLOAT_EQ(out[1].x, 60.0f);
+  EXPECT_FLOAT_EQ(out[2].score, lo);  // the copy, fallen
+  EXPECT_FLOAT_EQ(out[2].x, 4.0f);
+  // (On step 11's scores, 0.5 for every box, the configuration's box would have fallen too.)
+}
+
+TEST(Localize, RankModelErrorsNameTheField) {
+  LocalizeConfig c = small_config();
+  c.rescore = true;
+  c.variants.push_back(c);
+  c.pool_model = two_tree_model(pool_feature_count(2), 0);
+  auto err = [](const LocalizeConfig& x) {
+    auto l = Localizer::configure(x, 32, 8);
+    return l ? std::string() : l.error().message;
+  };
+  c.rank_model = two_tree_model(kRankFeatures, kRankFeatures - 1);
+  EXPECT_EQ(err(c), "");
+  c.rank_model = two_tree_model(kRankFeatures - 1, 0);
+  EXPECT_NE(
+      err(c).find("LocalizeConfig.rank_model.features: expected " + std::to_string(kRankFeatures) +
+                  " ranking features, got " + std::to_string(kRankFeatures - 1)),
+      std::string::npos)
+      << err(c);
+  c.rank_model = two_tree_model(kRankFeatures, kRankFeatures);  // past the row
+  EXPECT_NE(err(c).find("rank_model.trees[0].node[0].feature"), std::string::npos) << err(c);
+  c.rank_model = two_tree_model(kRankFeatures, 0);
+  c.rank_model.nodes[2].value = NAN;
+  EXPECT_NE(err(c).find("rank_model.trees[0].node[2].value"), std::string::npos) << err(c);
+  c.rank_model = two_tree_model(kRankFeatures, 0);
+  c.rank_model.tree_start.clear();
+  EXPECT_NE(err(c).find("rank_model.nodes: nodes without trees"), std::string::npos) << err(c);
+  c.rank_model = two_tree_model(kRankFeatures, 0);
+  c.pool_model = {};
+  EXPECT_NE(err(c).find("rank_model: needs the pool model"), std::string::npos) << err(c);
+  c.pool_model = two_tree_model(pool_feature_count(2), 0);
+  c.rank_model = {};
+  c.variants[0].rank_model = two_tree_model(kRankFeatures, 0);
+  EXPECT_NE(err(c).find("variants[0]: a variant has no pool model, box refinement or ranking"),
             std::string::npos)
       << err(c);
 }
@@ -1379,6 +1489,12 @@ TEST(Localize, NoHeapAllocationPerFrame) {
     r = two_tree_model(nr, e % 2 ? 2 : pool_feature_count(3) + 5 * e);
     r.nodes[1].value = 0.05f * (e % 4 - 1.5f), r.nodes[2].value = -0.03f, r.base_margin = 0.0f;
   }
+  // And the learned ranking (a tree on dup_07, one on leader_cover).
+  modelled.rank_model = two_tree_model(kRankFeatures, 3);
+  modelled.rank_model.nodes[3].feature = 15;
+  modelled.rank_model.nodes[3].left = 1;
+  modelled.rank_model.nodes.push_back(modelled.rank_model.nodes[1]);
+  modelled.rank_model.nodes.push_back(modelled.rank_model.nodes[2]);
   Localizer l = make(cfg, s, 32);
   Localizer ls = make(split, s, 32);
   Localizer lp = make(pooled, s, 32);

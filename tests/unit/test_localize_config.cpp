@@ -365,6 +365,62 @@ TEST(LocalizeConfigJson, BoxRefinementErrorsNameTheEnsemble) {
                    std::to_string(refine_feature_count(2)));
 }
 
+// pooled_config() with a learned ranking: one split on cluster_05, then a leaf.
+LocalizeConfig ranked_config() {
+  LocalizeConfig c = pooled_config();
+  c.rank_model.features = kRankFeatures;
+  c.rank_model.base_margin = 0.125f;
+  c.rank_model.tree_start = {0, 3};
+  PoolTreeNode split, left, right, leaf;
+  split.feature = kRankFeatures - 2, split.value = 0.15f, split.left = 1;
+  left.value = 0.5f, right.value = -0.75f, leaf.value = 1e-3f;
+  c.rank_model.nodes = {split, left, right, leaf};
+  return c;
+}
+
+TEST(LocalizeConfigJson, RankModelRoundTrips) {
+  const LocalizeConfig c = ranked_config();
+  const std::string text = localize_config_to_json(c);
+  EXPECT_NE(text.find("\"rank_model\": {\n    \"features\": " + std::to_string(kRankFeatures) +
+                      ",\n    \"base_margin\": 0.125,\n    \"trees\": [\n      {\"feature\": [" +
+                      std::to_string(kRankFeatures - 2) +
+                      ",-1,-1], \"value\": [0.15,0.5,-0.75], \"left\": [1,-1,-1]},\n"),
+            std::string::npos)
+      << text;
+  auto back = parse_localize_config(text, "k.json");
+  ASSERT_TRUE(back) << back.error().message;
+  EXPECT_EQ(localize_config_to_json(*back), text);  // every value bit for bit
+  EXPECT_EQ(back->rank_model.tree_start, c.rank_model.tree_start);
+  EXPECT_EQ(back->rank_model.nodes[3].value, 1e-3f);
+  EXPECT_TRUE(back->variants[0].rank_model.empty());  // not inherited by the variants
+  ASSERT_TRUE(Localizer::configure(*back, 32, 8));
+  // Off, and the default.
+  auto off = parse_localize_config(R"({"rank_model": false})", "o.json", c);
+  ASSERT_TRUE(off) << off.error().message;
+  EXPECT_TRUE(off->rank_model.empty());
+  EXPECT_NE(localize_config_to_json(pooled_config()).find("\"rank_model\": false"),
+            std::string::npos);
+  // Without its pool model: configure names both.
+  auto alone = parse_localize_config(R"({"pool_model": false})", "o.json", c);
+  ASSERT_FALSE(alone);
+  EXPECT_NE(alone.error().message.find("o.json: LocalizeConfig.rank_model: needs the pool model"),
+            std::string::npos)
+      << alone.error().message;
+}
+
+TEST(LocalizeConfigJson, RankModelErrorsNameTheField) {
+  const std::string good = localize_config_to_json(ranked_config());
+  auto expect_error = [&](const std::string& from, const std::string& to,
+                          const std::string& needle) { expect_edit_error(good, from, to, needle); };
+  expect_error("\"rank_model\": {", "\"rank_model\": [], \"x_rank\": {",
+               "cfg.json: \"rank_model\": expected false or an object, got array");
+  expect_error("\"value\": [0.15,0.5,-0.75]", "\"value\": [0.15,0.5]",
+               "\"rank_model\".trees[0].value: expected an array of 3 numbers");
+  expect_error("\"features\": " + std::to_string(kRankFeatures), "\"features\": 7",
+               "LocalizeConfig.rank_model.features: expected " + std::to_string(kRankFeatures) +
+                   " ranking features, got 7");
+}
+
 TEST(LocalizeConfigJson, ModelDirectoryFileIsOptionalButChecked) {
   namespace fs = std::filesystem;
   const fs::path dir = fs::temp_directory_path() / ("anomnovic_lc_" + std::to_string(getpid()));

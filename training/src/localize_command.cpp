@@ -532,6 +532,9 @@ int localize_main(int argc, char** argv) {
   double refine_eta = 0.05;
   bool refine_force = false;
   double refine_min_iou = 0.3;
+  int rank_rounds = 300, rank_depth = 4;
+  double rank_eta = 0.05;
+  bool rank_force = false;
   component::RuntimeOptions rt_opts;
   app.add_option("--mae", mae_dir, "MAE model directory")->required();
   app.add_option("--set", set_dir,
@@ -598,6 +601,22 @@ int localize_main(int argc, char** argv) {
   app.add_option("--refine-depth", refine_depth, "tree depth of the box refinement")
       ->capture_default_str()
       ->check(CLI::Range(1, 12));
+  app.add_option("--rank-rounds", rank_rounds,
+                 "trees of the learned ranking (LocalizeConfig::rank_model: boosted trees over "
+                 "how the other pooled boxes and their pool-model scores sit around a box) after "
+                 "the refinement, kept only if it raises the pooled cross-validated AP + AP50; 0: "
+                 "none")
+      ->capture_default_str()
+      ->check(CLI::Range(0, 5000));
+  app.add_option("--rank-depth", rank_depth, "tree depth of the learned ranking")
+      ->capture_default_str()
+      ->check(CLI::Range(1, 12));
+  app.add_option("--rank-eta", rank_eta, "learning rate of the learned ranking's trees")
+      ->capture_default_str()
+      ->check(CLI::Range(0.001, 1.0));
+  app.add_flag("--rank-force", rank_force,
+               "keep the learned ranking even where the cross-validation does not prefer it "
+               "(small sets, tests)");
   app.add_option("--refine-min-iou", refine_min_iou,
                  "the box refinement learns from the pooled boxes whose best IoU with a GT box "
                  "is at least this")
@@ -626,6 +645,7 @@ int localize_main(int argc, char** argv) {
     start.variant_soft = LocalizeConfig{}.variant_soft;
     start.pool_model = {};
     start.refine_model.clear();
+    start.rank_model = {};
     if (app.count("--shifts") == 0) shifts = start.mae_shifts;
     if (app.count("--zoom") == 0) zoom = start.mae_zoom;
   }
@@ -719,6 +739,11 @@ int localize_main(int argc, char** argv) {
                      {"AP50", sc.ap50},
                      {"detections", sc.dets}});
   };
+  if (auto l = component::Localizer::configure(best, s, 100); !l) {
+    // (evaluate() scores a configuration the Localizer rejects as -1: the start must be valid)
+    std::fprintf(stderr, "%s: the starting configuration: %s\n", tag, l.error().message.c_str());
+    return 1;
+  }
   Score best_score = evaluate(best, s, cache, *gt);
   record(best, best_score);
   std::fprintf(stderr, "%s: start AP %.4f AP50 %.4f\n", tag, best_score.ap, best_score.ap50);
@@ -832,6 +857,7 @@ int localize_main(int argc, char** argv) {
   nlohmann::ordered_json variants_info = nullptr;
   nlohmann::ordered_json pool_info = nullptr;
   nlohmann::ordered_json refine_info = nullptr;
+  nlohmann::ordered_json rank_info = nullptr;
   if (best.rescore && max_variants > 0) {
     struct Candidate {
       std::string name;
@@ -1056,6 +1082,18 @@ int localize_main(int argc, char** argv) {
       // pooled objective; the next stage learns from the boxes the stage moved (on the images
       // its trees did not see). Then soft-NMS is chosen again on the moved boxes. Each stage's
       // file trees are fitted on all images.
+      // What step 7 ranks: the pooled boxes (moved, with a kept refinement), the pool model's
+      // cross-validated scores of them and their soft labels.
+      std::vector<std::vector<float>> stage_scores;
+      std::vector<std::vector<double>> stage_labels = labels;
+      std::vector<std::vector<component::Box>> stage_boxes(cache.size());
+      if (keep) {
+        stage_scores = pick_scores;
+        for (std::size_t k = 0; k < cache.size(); ++k) {
+          build_pool(members, k, &pl);
+          stage_boxes[k] = pl.boxes;
+        }
+      }
       if (keep && refine_stages > 0) {
         const auto tr = std::chrono::steady_clock::now();
         RefineSetup rs;
@@ -1148,6 +1186,9 @@ int localize_main(int argc, char** argv) {
             best = t3;
             best.pool_model = std::move(*m);
             best.refine_model = std::move(kept_models);
+            stage_scores = xs;
+            stage_boxes = cur;
+            stage_labels = xlabels;
           }
         }
         const double refine_s =
@@ -1163,6 +1204,77 @@ int localize_main(int argc, char** argv) {
             {"min_iou", refine_min_iou}, {"cv_objective_before", before_refine},
             {"stages", stages},          {"cv_objective_pool_trees_on_moved_boxes", moved_obj},
             {"kept", keep_refine},       {"cv_objective_after", current}};
+      }
+      // 7. The learned ranking (LocalizeConfig::rank_model): boosted trees from each pooled box's
+      // rank_features() (its pool-model score among the frame's other boxes and theirs) to its
+      // soft label, fitted on one half of the images and scored on the other (stacking on the
+      // pool model's cross-validated scores), kept if that raises the pooled objective; then
+      // soft-NMS is chosen again and the trees are refitted on all images. (Labels from the
+      // greedy COCO matching in the pool model's order instead, 1 only for the box that ranks
+      // for its object, lowered the objective: 1.330 against 1.336.)
+      if (keep && rank_rounds > 0) {
+        const auto tk = std::chrono::steady_clock::now();
+        constexpr int nk = component::kRankFeatures;
+        std::vector<std::vector<float>> krows(cache.size());
+        std::vector<component::Box> boxes;
+        for (std::size_t k = 0; k < cache.size(); ++k) {
+          boxes = stage_boxes[k];
+          for (std::size_t i = 0; i < boxes.size(); ++i) boxes[i].score = stage_scores[k][i];
+          krows[k].resize(boxes.size() * nk);
+          component::localize_detail::rank_features(
+              boxes.data(), static_cast<int>(boxes.size()), static_cast<float>(cache[k].width),
+              static_cast<float>(cache[k].height), krows[k].data());
+        }
+        TreeFitParams kp;
+        kp.rounds = rank_rounds;
+        kp.max_depth = rank_depth;
+        kp.eta = rank_eta;
+        auto fit_rank = [&](const std::vector<char>& in) {
+          std::vector<float> x;
+          std::vector<double> y;
+          for (std::size_t k = 0; k < cache.size(); ++k) {
+            if (!in[k]) continue;
+            x.insert(x.end(), krows[k].begin(), krows[k].end());
+            y.insert(y.end(), stage_labels[k].begin(), stage_labels[k].end());
+          }
+          return fit_trees(x, nk, y, kp);
+        };
+        std::vector<std::vector<float>> ks(cache.size());
+        for (int h = 0; h < 2; ++h) {
+          auto m = fit_rank(fold[1 - h]);
+          if (!m) {
+            std::fprintf(stderr, "%s: rank: %s\n", tag, m.error().message.c_str());
+            return 1;
+          }
+          for (std::size_t k = 0; k < cache.size(); ++k)
+            if (fold[h][k]) score_rows(*m, krows[k], nk, &ks[k]);
+        }
+        const double before_rank = current;
+        const double rank_obj =
+            pooled_cv_objective(members, best, fold, cache, *gt, &ks, &stage_boxes);
+        const bool keep_rank = rank_force || rank_obj > current + 1e-9;
+        if (keep_rank) {
+          current = rank_obj;
+          best = choose_soft_nms(members, best, fold, cache, *gt, &ks, &stage_boxes, &current);
+          auto m = fit_rank(std::vector<char>(cache.size(), 1));
+          if (!m) return 1;
+          best.rank_model = std::move(*m);
+        }
+        const double rank_s =
+            std::chrono::duration<double>(std::chrono::steady_clock::now() - tk).count();
+        std::fprintf(stderr,
+                     "%s: rank: %d trees of depth %d -> pooled 2-fold AP + AP50 %.4f -> %.4f "
+                     "(soft-NMS power %g at IoU %g): %s (%.0f s)\n",
+                     tag, rank_rounds, rank_depth, before_rank, current, best.variant_soft,
+                     best.variant_iou, keep_rank ? "kept" : "not kept", rank_s);
+        rank_info = {{"features", nk},
+                     {"trees", rank_rounds},
+                     {"max_depth", rank_depth},
+                     {"eta", rank_eta},
+                     {"cv_objective_before", before_rank},
+                     {"cv_objective_trees", rank_obj},
+                     {"kept", keep_rank},
+                     {"cv_objective_after", current}};
       }
       const double pool_s =
           std::chrono::duration<double>(std::chrono::steady_clock::now() - tp).count();
@@ -1218,6 +1330,7 @@ int localize_main(int argc, char** argv) {
                     {"variants", variants_info},
                     {"pool_model", pool_info},
                     {"refine_model", refine_info},
+                    {"rank_model", rank_info},
                     {"tool", "anomnovic-train localize"}};
   {
     std::ofstream f(out);

@@ -164,6 +164,19 @@ constexpr int pool_model_feature_count(int members, bool refine) noexcept {
   return pool_feature_count(members) + (refine ? kMovedFeatures : 0);
 }
 
+// Step 12's learned ranking (ours): after the pool model has scored every pooled box (the moved
+// box, with a refinement), a second tree ensemble scores it again (the same soft label: how good
+// a box it is) knowing how the frame's other pooled boxes and their pool-model scores sit around
+// it (rank_features(), in this order): a fragment of an object that is already boxed well, a
+// second box on it, or a box around two well-scored boxes can lose to them.
+inline constexpr const char* kRankFeatureNames[] = {
+    "score",        "score_rel",       "rank",     "dup_07",      "dup_05",
+    "dup_03",       "higher_03",       "cont_max", "cont_higher", "parts_max",
+    "parts_sum",    "split_pair",      "in_split", "leader_iou",  "leader_score",
+    "leader_cover", "leader_log_area", "log_area", "cluster_05",  "log_aspect"};
+inline constexpr int kRankFeatures =
+    static_cast<int>(sizeof(kRankFeatureNames) / sizeof(kRankFeatureNames[0]));
+
 // Every value is unknown upstream ([?] in models.md §3.4); the defaults are starting points to be
 // tuned on a trained model (docs/localization.md).
 struct LocalizeConfig {
@@ -244,6 +257,10 @@ struct LocalizeConfig {
   // pool_model_feature_count(members, true)); the NMS follows. Needs the pool model.
   std::vector<PoolModel> refine_model;
   bool refine() const noexcept { return !refine_model.empty(); }
+  // Step 12's learned ranking: empty = off. Otherwise, after the pool model, every pooled box's
+  // score becomes pool_model_score() of its rank_features() (features == kRankFeatures), computed
+  // from every pooled box's pool-model score at once; the NMS follows. Needs the pool model.
+  PoolModel rank_model;
 };
 inline constexpr int kMaxVariants = 32;
 inline constexpr int kMaxRefineStages = 4;
@@ -355,6 +372,7 @@ class Localizer {
   // Step 12 with a pool model: the pooled boxes' kRescoreFeatures and pool_features() rows.
   std::vector<float> pooled_features_, pool_features_;
   std::vector<float> refine_row_;  // step 12 with box refinement: one box's refine features
+  std::vector<float> rank_rows_;   // step 12 with the learned ranking: kRankFeatures per pooled box
 };
 
 // Building blocks (exposed for tests; all no-alloc, buffers supplied by the caller).
@@ -433,6 +451,18 @@ void edge_features(const double* sat, std::size_t stride, int size, const Box& b
 // The four edge shifts from box `from` to box `to` (left, top, right, bottom), in from's width /
 // height (at least 1e-3).
 void moved_shifts(const Box& from, const Box& to, float* out) noexcept;
+// Step 12's ranking features of boxes[0, n) (a frame's pooled boxes, their scores the pool
+// model's), kRankFeatures per box at out[i * kRankFeatures], kRankFeatureNames order: its score
+// s; s over the frame's highest; its rank (the boxes scored higher, or equal and earlier) / 10;
+// the highest score of another box at IoU > 0.7, in (0.5, 0.7], in (0.3, 0.5]; the boxes scored
+// higher at IoU > 0.3, / 10; over its containers (boxes it is a part of: > 70 % of it inside,
+// under half their area) the highest score and the count scored higher / 10; over its parts the
+// highest score and the sum; split_pair (the highest min(s_j, s_k) of two of its parts scored >
+// 0.05, the first 32 such, with IoU < 0.05) and in_split (its containers' highest split_pair);
+// of its leader (the highest-scored box above it with IoU > 0.1) the IoU, the score, the
+// fraction of this box inside it and ln(area / leader's area) (0 without one); ln(area / frame
+// area + 1e-6); the boxes at IoU > 0.5, / 10; ln(max(w, 1) / max(h, 1)). O(n^2), no allocation.
+void rank_features(const Box* boxes, int n, float frame_w, float frame_h, float* out) noexcept;
 // Moves b's edges by shift[e] (left, top, right, bottom; clamped to +-kMaxEdgeShift) box widths /
 // heights, clipped to the frame; a box that would become empty keeps its edges.
 void shift_edges(const float shift[4], float frame_w, float frame_h, Box* b) noexcept;
