@@ -50,8 +50,9 @@ fi
 echo "== tune the localization thresholds on the validation set"
 # localize.json: the MAE window ensemble (2 x 2 sub-patch shifts on a 1.41x zoomed map, 16 MAE
 # passes a frame; docs/localization.md); localize-plain.json: one MAE pass, for tight latency.
-# Each ends with the learned box score (step 11), kept if it wins in 2-fold cross-validation, and
-# the threshold variants (step 12), chosen by the same cross-validation.
+# Each ends with the learned box score (step 11), kept if it wins in 2-fold cross-validation, then
+# the threshold variants, the pool trees, the box refinement and the learned ranking (step 12),
+# each chosen or kept by the same cross-validation.
 $bin/anomnovic-train localize --mae "$work/mae/model" --set "$work/val" --shifts 2 --zoom 1.41 \
   --passes 3 --out "$work/mae/model/localize.json" --report "$work/localize_report.json" \
   --threads 2
