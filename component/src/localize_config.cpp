@@ -406,21 +406,14 @@ Json to_json(const LocalizeConfig& c) {
   j["variant_soft"] = shortest(c.variant_soft);
   j["variant_support"] = shortest(c.variant_support);
   j["variant_support_iou"] = shortest(c.variant_support_iou);
-  if (c.pool_model.empty()) {
-    j["pool_model"] = false;
-  } else {
-    j["pool_model"] = kPoolPlaceholder;  // localize_config_to_json writes it a tree per line
-  }
-  if (c.refine()) {
-    j["refine_model"] = kRefinePlaceholder;  // the same, each ensemble
-  } else {
-    j["refine_model"] = false;
-  }
-  if (c.rank_model.empty()) {
-    j["rank_model"] = false;
-  } else {
-    j["rank_model"] = kRankPlaceholder;
-  }
+  // The tree ensembles: false, or a placeholder that localize_config_to_json replaces with the
+  // trees, a tree per line.
+  auto trees = [](bool on, const char* placeholder) {
+    return on ? Json(placeholder) : Json(false);
+  };
+  j["pool_model"] = trees(!c.pool_model.empty(), kPoolPlaceholder);
+  j["refine_model"] = trees(c.refine(), kRefinePlaceholder);
+  j["rank_model"] = trees(!c.rank_model.empty(), kRankPlaceholder);
   // Each variant as the fields in which it differs from this configuration.
   Json vs = Json::array();
   for (const LocalizeConfig& v : c.variants) {
@@ -448,30 +441,21 @@ std::string localize_config_to_json(const LocalizeConfig& c, const std::string& 
     for (auto it = e.begin(); it != e.end(); ++it) j[it.key()] = it.value();
   }
   std::string text = j.dump(2) + "\n";
-  if (!c.pool_model.empty()) {
-    const std::string placeholder = std::string("\"") + kPoolPlaceholder + "\"";
-    const std::size_t at = text.find(placeholder);
-    if (at != std::string::npos)
-      text.replace(at, placeholder.size(), pool_model_text(c.pool_model));
-  }
-  if (!c.rank_model.empty()) {
-    const std::string placeholder = std::string("\"") + kRankPlaceholder + "\"";
-    const std::size_t at = text.find(placeholder);
-    if (at != std::string::npos)
-      text.replace(at, placeholder.size(), pool_model_text(c.rank_model));
-  }
+  // The tree ensembles in place of their placeholders (each written once, at the top level).
+  auto put = [&text](const char* placeholder, const std::string& value) {
+    const std::string quoted = std::string("\"") + placeholder + "\"";
+    const std::size_t at = text.find(quoted);
+    if (at != std::string::npos) text.replace(at, quoted.size(), value);
+  };
+  if (!c.pool_model.empty()) put(kPoolPlaceholder, pool_model_text(c.pool_model));
+  if (!c.rank_model.empty()) put(kRankPlaceholder, pool_model_text(c.rank_model));
   if (c.refine()) {
-    const std::string placeholder = std::string("\"") + kRefinePlaceholder + "\"";
-    const std::size_t at = text.find(placeholder);
-    if (at != std::string::npos) {
-      std::string r = "[";
-      for (std::size_t e = 0; e < c.refine_model.size(); ++e) {
-        r += e ? ",\n    " : "\n    ";
-        r += pool_model_text(c.refine_model[e], 4);
-      }
-      r += "\n  ]";
-      text.replace(at, placeholder.size(), r);
+    std::string r = "[";
+    for (std::size_t e = 0; e < c.refine_model.size(); ++e) {
+      r += e ? ",\n    " : "\n    ";
+      r += pool_model_text(c.refine_model[e], 4);
     }
+    put(kRefinePlaceholder, r + "\n  ]");
   }
   return text;
 }

@@ -348,11 +348,12 @@ LocalizeConfig choose_soft_nms(const std::vector<const ScoredBoxes*>& members, L
   return chosen;
 }
 
-// Step 5's boosted trees (binary:logistic, `rounds` trees of `depth`) fitted on the rows (k
-// features each) and soft labels of the images with in[image].
-runtime::Expected<component::PoolModel> fit_pool_trees(
-    const std::vector<std::vector<float>>& rows, const std::vector<std::vector<double>>& labels,
-    const std::vector<char>& in, int k, int rounds, int depth) {
+// Boosted trees (steps 5 and 7) fitted on the per-image rows (k features each) and labels of
+// the images with in[image].
+runtime::Expected<component::PoolModel> fit_rows(const std::vector<std::vector<float>>& rows,
+                                                 const std::vector<std::vector<double>>& labels,
+                                                 const std::vector<char>& in, int k,
+                                                 const TreeFitParams& params) {
   std::vector<float> x;
   std::vector<double> y;
   for (std::size_t i = 0; i < rows.size(); ++i) {
@@ -360,10 +361,15 @@ runtime::Expected<component::PoolModel> fit_pool_trees(
     x.insert(x.end(), rows[i].begin(), rows[i].end());
     y.insert(y.end(), labels[i].begin(), labels[i].end());
   }
+  return fit_trees(x, k, y, params);
+}
+
+// Step 5's trees: binary:logistic, `rounds` trees of `depth`, the other parameters the defaults.
+TreeFitParams pool_tree_params(int rounds, int depth) {
   TreeFitParams params;
   params.rounds = rounds;
   params.max_depth = depth;
-  return fit_trees(x, k, y, params);
+  return params;
 }
 
 // The pool model's score of each row of `rows` (k features each).
@@ -373,6 +379,21 @@ void score_rows(const component::PoolModel& m, const std::vector<float>& rows, i
   scores->resize(rows.size() / nk);
   for (std::size_t i = 0; i < scores->size(); ++i)
     (*scores)[i] = component::localize_detail::pool_model_score(m, rows.data() + i * nk);
+}
+
+// The 2-fold cross-validated scores of every image's rows: the trees fitted on one half of the
+// images (fit_rows) score the other half.
+runtime::Expected<std::vector<std::vector<float>>> cv_scores(
+    const std::vector<std::vector<float>>& rows, const std::vector<std::vector<double>>& labels,
+    const std::vector<char> fold[2], int k, const TreeFitParams& params) {
+  std::vector<std::vector<float>> scores(rows.size());
+  for (int h = 0; h < 2; ++h) {
+    auto m = fit_rows(rows, labels, fold[1 - h], k, params);
+    if (!m) return m.error();
+    for (std::size_t i = 0; i < rows.size(); ++i)
+      if (fold[h][i]) score_rows(*m, rows[i], k, &scores[i]);
+  }
+  return scores;
 }
 
 // Step 6 (the box refinement): its sizes and tree parameters.
@@ -601,6 +622,11 @@ int localize_main(int argc, char** argv) {
   app.add_option("--refine-depth", refine_depth, "tree depth of the box refinement")
       ->capture_default_str()
       ->check(CLI::Range(1, 12));
+  app.add_option("--refine-min-iou", refine_min_iou,
+                 "the box refinement learns from the pooled boxes whose best IoU with a GT box "
+                 "is at least this")
+      ->capture_default_str()
+      ->check(CLI::Range(0.05, 0.95));
   app.add_option("--rank-rounds", rank_rounds,
                  "trees of the learned ranking (LocalizeConfig::rank_model: boosted trees over "
                  "how the other pooled boxes and their pool-model scores sit around a box) after "
@@ -617,11 +643,6 @@ int localize_main(int argc, char** argv) {
   app.add_flag("--rank-force", rank_force,
                "keep the learned ranking even where the cross-validation does not prefer it "
                "(small sets, tests)");
-  app.add_option("--refine-min-iou", refine_min_iou,
-                 "the box refinement learns from the pooled boxes whose best IoU with a GT box "
-                 "is at least this")
-      ->capture_default_str()
-      ->check(CLI::Range(0.05, 0.95));
   component::add_runtime_options(&app, &rt_opts);
   try {
     app.parse(argc, argv);
@@ -1036,15 +1057,6 @@ int localize_main(int argc, char** argv) {
         labels[k] = pl.label;
         total += pl.label.size();
       }
-      // The trees of `depth` fitted on the rows of the images with in[image].
-      auto fit_on = [&](const std::vector<char>& in, int depth) {
-        auto m = fit_pool_trees(rows, labels, in, nf, pool_rounds, depth);
-        if (!m) std::fprintf(stderr, "%s: pool model: %s\n", tag, m.error().message.c_str());
-        return m;
-      };
-      auto predict = [&](const component::PoolModel& m, std::size_t k, std::vector<float>* scores) {
-        score_rows(m, rows[k], nf, scores);
-      };
       LocalizeConfig trial = best;
       trial.variant_support = 0.0f;
       double pick_obj = -1.0;
@@ -1052,36 +1064,30 @@ int localize_main(int argc, char** argv) {
       std::vector<std::vector<float>> pick_scores;
       const auto tp = std::chrono::steady_clock::now();
       for (int depth : pool_depths) {
-        std::vector<std::vector<float>> scores(cache.size());
-        for (int h = 0; h < 2; ++h) {
-          auto m = fit_on(fold[1 - h], depth);
-          if (!m) return 1;
-          for (std::size_t k = 0; k < cache.size(); ++k)
-            if (fold[h][k]) predict(*m, k, &scores[k]);
+        auto scores = cv_scores(rows, labels, fold, nf, pool_tree_params(pool_rounds, depth));
+        if (!scores) {
+          std::fprintf(stderr, "%s: pool model: %s\n", tag, scores.error().message.c_str());
+          return 1;
         }
-        const double obj = pooled_cv_objective(members, trial, fold, cache, *gt, &scores);
+        const double obj = pooled_cv_objective(members, trial, fold, cache, *gt, &*scores);
         std::fprintf(stderr, "%s: pool model: depth %d, %d trees -> pooled 2-fold AP + AP50 %.4f\n",
                      tag, depth, pool_rounds, obj);
-        if (obj > pick_obj) pick_obj = obj, pick_depth = depth, pick_scores = std::move(scores);
+        if (obj > pick_obj) pick_obj = obj, pick_depth = depth, pick_scores = std::move(*scores);
       }
       const double before_pool = current;
       const bool keep = pool_force || pick_obj > current + 1e-9;
       if (keep) {
         current = pick_obj;
         trial = choose_soft_nms(members, trial, fold, cache, *gt, &pick_scores, nullptr, &current);
-        auto m = fit_on(std::vector<char>(cache.size(), 1), pick_depth);
-        if (!m) return 1;
+        auto m = fit_rows(rows, labels, std::vector<char>(cache.size(), 1), nf,
+                          pool_tree_params(pool_rounds, pick_depth));
+        if (!m) {
+          std::fprintf(stderr, "%s: pool model: %s\n", tag, m.error().message.c_str());
+          return 1;
+        }
         best = trial;
         best.pool_model = std::move(*m);
       }
-      // 6. The learned box refinement (LocalizeConfig::refine_model), stage after stage (at most
-      // --refine-stages): per edge, regression trees from each pooled box's pool features and
-      // edge_features() to the shift that would move that edge onto its best GT box's (boxes
-      // with best IoU >= --refine-min-iou), fitted on one half of the images and applied on the
-      // other under the pool model's cross-validated scores. A stage is kept if that raises the
-      // pooled objective; the next stage learns from the boxes the stage moved (on the images
-      // its trees did not see). Then soft-NMS is chosen again on the moved boxes. Each stage's
-      // file trees are fitted on all images.
       // What step 7 ranks: the pooled boxes (moved, with a kept refinement), the pool model's
       // cross-validated scores of them and their soft labels.
       std::vector<std::vector<float>> stage_scores;
@@ -1094,6 +1100,14 @@ int localize_main(int argc, char** argv) {
           stage_boxes[k] = pl.boxes;
         }
       }
+      // 6. The learned box refinement (LocalizeConfig::refine_model), stage after stage (at most
+      // --refine-stages): per edge, regression trees from each pooled box's pool features and
+      // edge_features() to the shift that would move that edge onto its best GT box's (boxes
+      // with best IoU >= --refine-min-iou), fitted on one half of the images and applied on the
+      // other under the pool model's cross-validated scores. A stage is kept if that raises the
+      // pooled objective; the next stage learns from the boxes the stage moved (on the images
+      // its trees did not see). Then soft-NMS is chosen again on the moved boxes. Each stage's
+      // file trees are fitted on all images.
       if (keep && refine_stages > 0) {
         const auto tr = std::chrono::steady_clock::now();
         RefineSetup rs;
@@ -1112,11 +1126,7 @@ int localize_main(int argc, char** argv) {
           std::fprintf(stderr, "%s: refine: %s\n", tag, loc.error().message.c_str());
           return 1;
         }
-        std::vector<std::vector<component::Box>> cur(cache.size());
-        for (std::size_t k = 0; k < cache.size(); ++k) {
-          build_pool(members, k, &pl);
-          cur[k] = pl.boxes;
-        }
+        std::vector<std::vector<component::Box>> cur = stage_boxes;  // the boxes as pooled
         const double before_refine = current;
         double stage_obj = current;
         nlohmann::ordered_json stages = nlohmann::ordered_json::array();
@@ -1144,7 +1154,10 @@ int localize_main(int argc, char** argv) {
           if (!better) break;
           stage_obj = obj;
           auto m = fit_refine(st, std::vector<char>(cache.size(), 1), rs);
-          if (!m) return 1;
+          if (!m) {
+            std::fprintf(stderr, "%s: refine: %s\n", tag, m.error().message.c_str());
+            return 1;
+          }
           for (auto& e : *m) kept_models.push_back(std::move(e));
           cur = std::move(moved);
         }
@@ -1158,19 +1171,13 @@ int localize_main(int argc, char** argv) {
           std::vector<std::vector<double>> xlabels;
           moved_pool_rows(members, cur, rows, nf, *loc, cache, *gt, &xrows, &xlabels);
           const int nx = component::pool_model_feature_count(nm, true);
-          auto fit_moved = [&](const std::vector<char>& in) {
-            return fit_pool_trees(xrows, xlabels, in, nx, pool_rounds, pick_depth);
-          };
-          std::vector<std::vector<float>> xs(cache.size());
-          for (int h = 0; h < 2; ++h) {
-            auto m = fit_moved(fold[1 - h]);
-            if (!m) {
-              std::fprintf(stderr, "%s: refine: %s\n", tag, m.error().message.c_str());
-              return 1;
-            }
-            for (std::size_t k = 0; k < cache.size(); ++k)
-              if (fold[h][k]) score_rows(*m, xrows[k], nx, &xs[k]);
+          const TreeFitParams xp = pool_tree_params(pool_rounds, pick_depth);
+          auto cv = cv_scores(xrows, xlabels, fold, nx, xp);
+          if (!cv) {
+            std::fprintf(stderr, "%s: refine: %s\n", tag, cv.error().message.c_str());
+            return 1;
           }
+          std::vector<std::vector<float>>& xs = *cv;
           moved_obj = pooled_cv_objective(members, best, fold, cache, *gt, &xs, &cur);
           keep_refine = moved_obj > before_refine + 1e-9 || refine_force;
           std::fprintf(stderr,
@@ -1181,8 +1188,11 @@ int localize_main(int argc, char** argv) {
             current = moved_obj;
             const LocalizeConfig t3 =
                 choose_soft_nms(members, best, fold, cache, *gt, &xs, &cur, &current);
-            auto m = fit_moved(std::vector<char>(cache.size(), 1));
-            if (!m) return 1;
+            auto m = fit_rows(xrows, xlabels, std::vector<char>(cache.size(), 1), nx, xp);
+            if (!m) {
+              std::fprintf(stderr, "%s: refine: %s\n", tag, m.error().message.c_str());
+              return 1;
+            }
             best = t3;
             best.pool_model = std::move(*m);
             best.refine_model = std::move(kept_models);
@@ -1229,26 +1239,12 @@ int localize_main(int argc, char** argv) {
         kp.rounds = rank_rounds;
         kp.max_depth = rank_depth;
         kp.eta = rank_eta;
-        auto fit_rank = [&](const std::vector<char>& in) {
-          std::vector<float> x;
-          std::vector<double> y;
-          for (std::size_t k = 0; k < cache.size(); ++k) {
-            if (!in[k]) continue;
-            x.insert(x.end(), krows[k].begin(), krows[k].end());
-            y.insert(y.end(), stage_labels[k].begin(), stage_labels[k].end());
-          }
-          return fit_trees(x, nk, y, kp);
-        };
-        std::vector<std::vector<float>> ks(cache.size());
-        for (int h = 0; h < 2; ++h) {
-          auto m = fit_rank(fold[1 - h]);
-          if (!m) {
-            std::fprintf(stderr, "%s: rank: %s\n", tag, m.error().message.c_str());
-            return 1;
-          }
-          for (std::size_t k = 0; k < cache.size(); ++k)
-            if (fold[h][k]) score_rows(*m, krows[k], nk, &ks[k]);
+        auto cv = cv_scores(krows, stage_labels, fold, nk, kp);
+        if (!cv) {
+          std::fprintf(stderr, "%s: rank: %s\n", tag, cv.error().message.c_str());
+          return 1;
         }
+        const std::vector<std::vector<float>>& ks = *cv;
         const double before_rank = current;
         const double rank_obj =
             pooled_cv_objective(members, best, fold, cache, *gt, &ks, &stage_boxes);
@@ -1256,8 +1252,11 @@ int localize_main(int argc, char** argv) {
         if (keep_rank) {
           current = rank_obj;
           best = choose_soft_nms(members, best, fold, cache, *gt, &ks, &stage_boxes, &current);
-          auto m = fit_rank(std::vector<char>(cache.size(), 1));
-          if (!m) return 1;
+          auto m = fit_rows(krows, stage_labels, std::vector<char>(cache.size(), 1), nk, kp);
+          if (!m) {
+            std::fprintf(stderr, "%s: rank: %s\n", tag, m.error().message.c_str());
+            return 1;
+          }
           best.rank_model = std::move(*m);
         }
         const double rank_s =
