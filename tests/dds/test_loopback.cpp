@@ -470,11 +470,14 @@ TEST(DdsSecurity, SecuredPeersExchangeAndUnsecuredIsShutOut) {
   ASSERT_EQ(r->take_next_sample(&got, &info), ReturnCode_t::RETCODE_OK);
   EXPECT_EQ(got.header().frame_id(), "secure");
 
-  // The unsecured reader has had the whole handshake time to match; give it 2 s more.
+  // The unsecured reader has had the whole handshake time to match; give it 2 s more. Counted on
+  // the secured writer's side: the unsecured reader's own count would also include any unsecured
+  // writer of another test that happens to share this domain (ctest -j2; the domain is pid-based).
   std::this_thread::sleep_for(2s);
-  dds::SubscriptionMatchedStatus ps;
-  rp->get_subscription_matched_status(ps);
-  EXPECT_EQ(ps.total_count, 0) << "an unsecured reader matched the secured writer";
+  dds::PublicationMatchedStatus ws;
+  w->get_publication_matched_status(ws);
+  EXPECT_EQ(ws.total_count, 1) << "the secured writer matched more than the secured reader: an "
+                                  "unsecured reader matched it";
 
   pw->delete_contained_entities();
   pr->delete_contained_entities();
