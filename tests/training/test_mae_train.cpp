@@ -189,6 +189,62 @@ TEST(Augment, SameGeneratorStateSameSample) {
   EXPECT_GT(cv::norm(sa.input, sc.input, cv::NORM_L1), 0.0);
 }
 
+// boundary_px's gap on a hand-made owner map: sprite 1 in columns 2-5, sprite 2 in columns 6-9
+// (touching), sprite 3 alone in columns 14-15; rows 1-3.
+TEST(Augment, SeparateTouchingClearsOnlyWhereTwoSpritesMeet) {
+  cv::Mat owner = cv::Mat::zeros(5, 18, CV_16UC1);
+  owner(cv::Rect(2, 1, 4, 3)).setTo(1);
+  owner(cv::Rect(6, 1, 4, 3)).setTo(2);
+  owner(cv::Rect(14, 1, 2, 3)).setTo(3);
+  for (int d : {0, 1, 2}) {
+    cv::Mat anomaly = (owner > 0);  // 255 on every sprite pixel
+    separate_touching(owner, d, anomaly);
+    for (int y = 0; y < 5; ++y) {
+      for (int x = 0; x < 18; ++x) {
+        const bool sprite = owner.at<std::uint16_t>(y, x) != 0;
+        // Within d columns of the 5 | 6 border; sprite 3 is more than 2 columns from the others.
+        const bool gap = d > 0 && x >= 6 - d && x <= 5 + d && x >= 2 && x <= 9;
+        const int want = sprite && !gap ? 255 : 0;
+        ASSERT_EQ(anomaly.at<std::uint8_t>(y, x), want) << "d " << d << " at " << x << "," << y;
+      }
+    }
+  }
+  // Diagonal contact counts (Chebyshev distance): a pixel of sprite 2 at (10, 4) touches (9, 3).
+  owner.at<std::uint16_t>(4, 10) = 1;
+  cv::Mat anomaly = (owner > 0);
+  separate_touching(owner, 1, anomaly);
+  EXPECT_EQ(anomaly.at<std::uint8_t>(4, 10), 0);
+  EXPECT_EQ(anomaly.at<std::uint8_t>(3, 9), 0);
+  EXPECT_EQ(anomaly.at<std::uint8_t>(2, 9), 255);  // (10, 4) is 2 rows away
+}
+
+// boundary_px changes the anomaly target only: the same draws give the same input, targets and
+// table, and the anomaly target loses exactly the pixels next to another sprite.
+TEST(Augment, BoundaryGapChangesOnlyTheAnomalyTarget) {
+  cv::Mat img, mask;
+  synthetic_frame(320, 240, 5, img, mask);
+  const auto sprites = synthetic_sprites();
+  AugmentConfig plain, gap;
+  gap.boundary_px = 2;
+  plain.paste_min = gap.paste_min = 20;  // crowded: sprites touch
+  int cleared = 0;
+  for (int trial = 0; trial < 10; ++trial) {
+    std::mt19937_64 r1(500 + trial), r2(500 + trial);
+    const Sample a = make_sample(img, mask, sprites, plain, r1);
+    const Sample b = make_sample(img, mask, sprites, gap, r2);
+    ASSERT_EQ(cv::norm(a.input, b.input, cv::NORM_INF), 0.0) << trial;
+    ASSERT_EQ(cv::norm(a.target, b.target, cv::NORM_INF), 0.0) << trial;
+    ASSERT_EQ(cv::norm(a.table, b.table, cv::NORM_INF), 0.0) << trial;
+    ASSERT_EQ(a.pasted, b.pasted) << trial;
+    // b's anomaly pixels are a subset of a's.
+    ASSERT_EQ(cv::countNonZero(b.anomaly & ~a.anomaly), 0) << trial;
+    cleared += cv::countNonZero(a.anomaly & ~b.anomaly);
+  }
+  EXPECT_GT(cleared, 100);  // crowded samples do have touching sprites
+  gap.boundary_px = 9;
+  EXPECT_NE(validate(gap).find("boundary_px"), std::string::npos);
+}
+
 TEST(Augment, ValidateNamesTheField) {
   AugmentConfig c;
   c.paste_max = 1, c.paste_min = 3;
@@ -330,6 +386,44 @@ TEST(MaeTrainSmoke, LossFallsResumesAndExportMatchesRuntime) {
     den += double(w[i]) * w[i];
   }
   EXPECT_LT(std::sqrt(num / den), 1e-5);
+
+  // load_mae_weights reads the export back: a model seeded otherwise then computes ref's forward.
+  TorchMae reread(cfg.model, 77, MaeInit::kMae);
+  reread.eval();
+  EXPECT_GT((reread.forward(x) - want).abs().max().item<float>(), 1e-3f);
+  ASSERT_TRUE(load_mae_weights(reread, model_dir));
+  EXPECT_EQ((reread.forward(x) - want).abs().max().item<float>(), 0.0f);
+  // Another architecture is refused, naming the file and the tensor.
+  MaeConfig wide = cfg.model;
+  wide.dec_width = 32;
+  TorchMae wide_model(wide, 1, MaeInit::kMae);
+  auto refused = load_mae_weights(wide_model, model_dir);
+  ASSERT_FALSE(refused);
+  EXPECT_NE(refused.error().message.find("model.safetensors"), std::string::npos)
+      << refused.error().message;
+  EXPECT_NE(refused.error().message.find("expected"), std::string::npos) << refused.error().message;
+
+  // --init-weights: a new run starts from the export, so its first epoch's validation loss is
+  // near the trained run's last, far below a random start's first.
+  MaeTrainConfig ft = cfg;
+  ft.resume = false;
+  ft.out_dir = (root / "ft").string();
+  ft.init_weights = model_dir;
+  ft.schedule.epochs = 1;
+  ft.schedule.warmup_epochs = 0;
+  ft.schedule.base_lr = 0.01;
+  auto r4 = train_mae(ft);
+  ASSERT_TRUE(r4) << r4.error().message;
+  const auto ft_log = read_log(root / "ft" / "train_log.jsonl");
+  ASSERT_EQ(ft_log.size(), 1u);
+  const double ft_first = ft_log.front()["val_loss"];
+  std::printf("fine-tune from the export: epoch 1 %.4f (trained run: %.4f)\n", ft_first, last);
+  EXPECT_LT(ft_first, last + 0.25 * (first - last));
+  ft.init_weights = (root / "missing").string();
+  ft.out_dir = (root / "ft2").string();
+  auto r5 = train_mae(ft);
+  ASSERT_FALSE(r5);
+  EXPECT_NE(r5.error().message.find("--init-weights"), std::string::npos) << r5.error().message;
   fs::remove_all(root);
 }
 

@@ -123,6 +123,9 @@ std::string validate(const AugmentConfig& c) {
     if (!(v >= 0 && v < 1)) return bad(f, v, "in [0, 1)");
   }
   if (!(c.hue >= 0 && c.hue <= 0.5)) return bad("hue", c.hue, "in [0, 0.5]");
+  if (!(c.boundary_px >= 0 && c.boundary_px <= 8)) {
+    return bad("boundary_px", c.boundary_px, "in [0, 8]");
+  }
   return {};
 }
 
@@ -175,6 +178,31 @@ int paste_sprite(cv::Mat& dst, cv::Mat& mask, const cv::Mat& clip, const cv::Mat
   return count;
 }
 
+void separate_touching(const cv::Mat& owner, int d, cv::Mat& anomaly) {
+  CV_Assert(owner.type() == CV_16UC1 && anomaly.type() == CV_8UC1 &&
+            owner.size() == anomaly.size() && d >= 0);
+  const int h = owner.rows, w = owner.cols;
+  for (int y = 0; y < h; ++y) {
+    const auto* o = owner.ptr<std::uint16_t>(y);
+    auto* a = anomaly.ptr<std::uint8_t>(y);
+    for (int x = 0; x < w; ++x) {
+      const std::uint16_t me = o[x];
+      if (me == 0) continue;
+      bool touches = false;
+      for (int yy = std::max(0, y - d); yy <= std::min(h - 1, y + d) && !touches; ++yy) {
+        const auto* r = owner.ptr<std::uint16_t>(yy);
+        for (int xx = std::max(0, x - d); xx <= std::min(w - 1, x + d); ++xx) {
+          if (r[xx] != 0 && r[xx] != me) {
+            touches = true;
+            break;
+          }
+        }
+      }
+      if (touches) a[x] = 0;
+    }
+  }
+}
+
 Sample make_sample(const cv::Mat& image, const cv::Mat& table_mask,
                    const std::vector<Sprite>& sprites, const AugmentConfig& cfg,
                    std::mt19937_64& rng) {
@@ -212,6 +240,9 @@ Sample make_sample(const cv::Mat& image, const cv::Mat& table_mask,
   std::uniform_int_distribution<std::size_t> pick(0, sprites.size() - 1);
   std::uniform_int_distribution<std::size_t> where(0, table_px.size() - 1);
   const double log_lo = std::log(cfg.size_min), log_hi = std::log(cfg.size_max);
+  // With boundary_px: which sprite is on top at each pixel (0: none), from each sprite's own mask.
+  cv::Mat owner, own;
+  if (cfg.boundary_px > 0) owner = cv::Mat::zeros(s, s, CV_16UC1);
   for (int i = 0; i < n; ++i) {
     const Sprite& sp = sprites[pick(rng)];
     cv::Mat rgb, alpha;
@@ -266,10 +297,22 @@ Sample make_sample(const cv::Mat& image, const cv::Mat& table_mask,
         }
       }
     }
-    if (paste_sprite(out.input, out.anomaly, out.table, rgba, centre, size, angle) > 0) {
+    if (owner.empty()) {
+      if (paste_sprite(out.input, out.anomaly, out.table, rgba, centre, size, angle) > 0) {
+        ++out.pasted;
+      }
+      continue;
+    }
+    own = cv::Mat::zeros(s, s, CV_8UC1);
+    // Counted as without the gap: the sprite adds a pixel to the anomaly target.
+    if (paste_sprite(out.input, own, out.table, rgba, centre, size, angle) > 0 &&
+        cv::countNonZero(own & ~out.anomaly) > 0) {
       ++out.pasted;
     }
+    owner.setTo(cv::Scalar(i + 1), own);
+    out.anomaly.setTo(cv::Scalar(255), own);
   }
+  if (!owner.empty()) separate_touching(owner, cfg.boundary_px, out.anomaly);
   return out;
 }
 

@@ -75,6 +75,12 @@ int mae_main(int argc, char** argv) {
   app.add_option("--max-steps", cfg.max_steps, "stop after N steps in this run (smoke tests)");
   app.add_option("--time-limit", cfg.time_limit_min,
                  "stop at the first epoch end after this many minutes (resume later)");
+  app.add_option("--init-weights", cfg.init_weights,
+                 "start from this model directory's weights (same architecture; fine-tuning)");
+  app.add_option("--boundary-px", cfg.augment.boundary_px,
+                 "anomaly target: a gap of about 2N px between touching pasted objects (0: the "
+                 "paper's target)")
+      ->capture_default_str();
   app.add_flag("--resume", cfg.resume, "continue from OUT/checkpoint");
   // Two passes: the preset first, then explicit size overrides on top.
   try {

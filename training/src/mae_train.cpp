@@ -240,6 +240,7 @@ Result train_mae(const MaeTrainConfig& cfg_in) {
     return make_error(Status::kInvalidArgument, "train: no --train directory given");
   }
   torch::set_num_threads(cfg.threads);
+  torch::AutoGradMode grad_on(true);  // also when the caller holds a NoGradGuard
 
   std::fprintf(stderr, "loading train images ...\n");
   auto imgs = load_train_images(cfg.train_dirs, cfg.cache_width, cfg.cache_height, cfg.max_images);
@@ -252,6 +253,12 @@ Result train_mae(const MaeTrainConfig& cfg_in) {
                n_images, cfg.cache_width, cfg.cache_height, pool.value().size(), steps_per_epoch);
 
   auto model = std::make_shared<TorchMae>(cfg.model, cfg.seed, MaeInit::kMae);
+  if (!cfg.init_weights.empty()) {
+    if (auto r = load_mae_weights(*model, cfg.init_weights); !r) {
+      return make_error(r.error().code, "--init-weights: " + r.error().message);
+    }
+    std::fprintf(stderr, "weights from %s\n", cfg.init_weights.c_str());
+  }
   model->train();
   // MAE's optim_factory.add_weight_decay: no decay for biases and 1-D tensors (norms).
   std::vector<torch::Tensor> decay, no_decay;

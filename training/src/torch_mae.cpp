@@ -385,6 +385,27 @@ Result export_mae(const TorchMae& m, const MaeConfig& cfg, const std::string& di
   return {};
 }
 
+Result load_mae_weights(TorchMae& m, const std::string& dir) {
+  const std::string path = (std::filesystem::path(dir) / "model.safetensors").string();
+  auto st = anomnovic::runtime::SafeTensors::open(path);
+  if (!st) return st.error();
+  torch::NoGradGuard no_grad;
+  const auto params = m.named_parameters();
+  if (st->tensors().size() != params.size()) {
+    return make_error(Status::kShapeMismatch, path + ": expected " + std::to_string(params.size()) +
+                                                  " tensors (this model's parameters), got " +
+                                                  std::to_string(st->tensors().size()));
+  }
+  for (const auto& item : params) {
+    const torch::Tensor& p = item.value();
+    std::vector<std::int64_t> shape(p.sizes().begin(), p.sizes().end());
+    torch::Tensor buf = torch::empty(p.sizes(), torch::kFloat);
+    if (auto r = st->read_f32(item.key(), shape, buf.data_ptr<float>()); !r) return r;
+    p.copy_(buf);
+  }
+  return {};
+}
+
 torch::Tensor shift_ensemble(TorchMae& m, const torch::Tensor& x, int per_axis) {
   namespace F = torch::nn::functional;
   const MaeConfig& c = m.config();

@@ -22,6 +22,10 @@
 // Targets: the reconstruction target is the image after steps 1-2 (no pasted objects, no
 // shadows), the table target the warped table mask (irrespective of the pasted objects), the
 // anomaly target the pixels where a pasted sprite's alpha (after the table clip) is > 0.5.
+// With boundary_px = d > 0 (ours, not in the paper) the anomaly target is 0 on every pixel of a
+// sprite (the topmost there) that has a pixel of another sprite within d pixels (Chebyshev
+// distance): touching and overlapping objects are separated by a gap of about 2d pixels, which
+// the localization's connected components can then split.
 #pragma once
 
 #include <cstdint>
@@ -46,6 +50,7 @@ struct AugmentConfig {
   double p_full_turn = 0.5;
   double object_jitter = 0.2;  // per-object brightness/contrast/saturation
   double p_shadow = 0.5;
+  int boundary_px = 0;  // gap between touching sprites in the anomaly target (0: the paper's)
 };
 
 struct Sample {
@@ -76,5 +81,10 @@ void jitter_colour(cv::Mat& img, double b, double c, double s, double hue_turns)
 // such pixels.
 int paste_sprite(cv::Mat& dst, cv::Mat& mask, const cv::Mat& clip, const cv::Mat& sprite_rgba,
                  cv::Point2f centre, cv::Size2f size, double angle_deg);
+
+// boundary_px's gap: sets anomaly (CV_8UC1) to 0 on every pixel whose owner (CV_16UC1: the
+// sprite on top, 1-based; 0 = none) is nonzero and that has a pixel of another nonzero owner
+// within Chebyshev distance d.
+void separate_touching(const cv::Mat& owner, int d, cv::Mat& anomaly);
 
 }  // namespace anomnovic::training

@@ -70,6 +70,10 @@ struct MaeTrainConfig {
   long max_steps = 0;         // stop after this many optimiser steps in this run (0: no limit)
   double time_limit_min = 0;  // stop at an epoch end after this many minutes (0: no limit)
   bool resume = false;
+  // A model directory (config.json + model.safetensors of the same architecture) whose weights
+  // start a new run (fine-tuning) instead of the random initialisation; a resumed run's
+  // checkpoint replaces them. Empty: random.
+  std::string init_weights;
 };
 
 // Up to 8 samples as one PNG: rows input, target, table target, anomaly target (written to

@@ -123,6 +123,11 @@ torch::Tensor patchify(const torch::Tensor& image, int patch_size);
 // mean clamped to +-16. per_axis 1 with R = S is m.forward(x).
 torch::Tensor shift_ensemble(TorchMae& m, const torch::Tensor& x, int per_axis);
 
+// Reads dir/model.safetensors (as export_mae writes it) into m's parameters: the file must hold
+// exactly m's parameters by name, each with its shape (F32, F16 or BF16); an Error names the
+// file and the tensor that differs (m is then partly overwritten).
+anomnovic::runtime::Result load_mae_weights(TorchMae& m, const std::string& dir);
+
 // Writes dir/model.safetensors (every named parameter, F32, in named_parameters() order)
 // and dir/config.json ("architecture": "mae_vit", sizes, encoder/decoder, mlp_ratio,
 // layer_norm_eps, input_mean, input_std), creating dir if missing. An Error names the
