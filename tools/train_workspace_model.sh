@@ -8,13 +8,15 @@
 #
 # Needs tools/fetch_data.sh to have run and `cmake --build --preset release`. Takes a few hours
 # on 2 cores; EPOCHS (first schedule, 40), EPOCHS2 and EPOCHS3 (the continuations, 70 and 100),
-# PRESET and VARIANT can be overridden from the environment.
+# GAP_EPOCHS (the fine-tune with the boundary gap, 20; 0 skips it), PRESET and VARIANT can be
+# overridden from the environment.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-build/workspace-mae-s-run}
 epochs=${EPOCHS:-40}
 epochs2=${EPOCHS2:-70}
 epochs3=${EPOCHS3:-100}
+gap_epochs=${GAP_EPOCHS:-20}
 preset=${PRESET:-s}
 variant=${VARIANT:-plain}
 bin=build/release/bin
@@ -46,6 +48,18 @@ fi
 [ "$done_epochs" -lt "$epochs" ] && train "$epochs"
 [ "$done_epochs" -lt "$epochs2" ] && [ "$epochs2" -gt "$epochs" ] && train "$epochs2"
 [ "$epochs3" -gt "$epochs2" ] && train "$epochs3"
+# Then a fine-tune from those weights with a fresh optimizer and schedule, the anomaly target
+# separating touching objects by a gap (--boundary-px 2; docs/training.md).
+model="$work/mae/model"
+if [ "$gap_epochs" -gt 0 ]; then
+  resume=()
+  [ -f "$work/mae-gap/checkpoint/state.json" ] && resume=(--resume)
+  env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=2 \
+    $bin/anomnovic-train mae --train "$work/train" --out "$work/mae-gap" --preset "$preset" \
+    --epochs "$gap_epochs" --warmup-epochs 1 --batch 32 --blr 1.6e-3 --seed 1 --threads 2 \
+    --init-weights "$work/mae/model" --boundary-px 2 "${resume[@]}"
+  model="$work/mae-gap/model"
+fi
 
 echo "== tune the localization thresholds on the validation set"
 # localize.json: the MAE window ensemble (2 x 2 sub-patch shifts on a 1.41x zoomed map, 16 MAE
@@ -53,16 +67,16 @@ echo "== tune the localization thresholds on the validation set"
 # Each ends with the learned box score (step 11), kept if it wins in 2-fold cross-validation, then
 # the threshold variants, the pool trees, the box refinement and the learned ranking (step 12),
 # each chosen or kept by the same cross-validation.
-$bin/anomnovic-train localize --mae "$work/mae/model" --set "$work/val" --shifts 2 --zoom 1.41 \
-  --passes 3 --out "$work/mae/model/localize.json" --report "$work/localize_report.json" \
+$bin/anomnovic-train localize --mae "$model" --set "$work/val" --shifts 2 --zoom 1.41 \
+  --passes 3 --out "$model/localize.json" --report "$work/localize_report.json" \
   --threads 2
-$bin/anomnovic-train localize --mae "$work/mae/model" --set "$work/val" --shifts 1 --zoom 1 \
-  --passes 3 --out "$work/mae/model/localize-plain.json" \
+$bin/anomnovic-train localize --mae "$model" --set "$work/val" --shifts 1 --zoom 1 \
+  --passes 3 --out "$model/localize-plain.json" \
   --report "$work/localize_plain_report.json" --threads 2
 
 echo "== evaluate on the test set"
-$bin/anomnovic detect --mae "$work/mae/model" --images "$work/test/images" \
+$bin/anomnovic detect --mae "$model" --images "$work/test/images" \
   --out "$work/test_dets.json" --threads 2
 $bin/anomnovic eval --gt "$work/test/gt.json" --dets "$work/test_dets.json" --class-agnostic \
   --json "$work/test_eval.json" --plots "$work/test_plots"
-echo "model: $work/mae/model (copy config.json, model.safetensors, localize.json, localize-plain.json to models/)"
+echo "model: $model (copy config.json, model.safetensors, localize.json, localize-plain.json to models/)"
