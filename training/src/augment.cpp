@@ -181,26 +181,15 @@ int paste_sprite(cv::Mat& dst, cv::Mat& mask, const cv::Mat& clip, const cv::Mat
 void separate_touching(const cv::Mat& owner, int d, cv::Mat& anomaly) {
   CV_Assert(owner.type() == CV_16UC1 && anomaly.type() == CV_8UC1 &&
             owner.size() == anomaly.size() && d >= 0);
-  const int h = owner.rows, w = owner.cols;
-  for (int y = 0; y < h; ++y) {
-    const auto* o = owner.ptr<std::uint16_t>(y);
-    auto* a = anomaly.ptr<std::uint8_t>(y);
-    for (int x = 0; x < w; ++x) {
-      const std::uint16_t me = o[x];
-      if (me == 0) continue;
-      bool touches = false;
-      for (int yy = std::max(0, y - d); yy <= std::min(h - 1, y + d) && !touches; ++yy) {
-        const auto* r = owner.ptr<std::uint16_t>(yy);
-        for (int xx = std::max(0, x - d); xx <= std::min(w - 1, x + d); ++xx) {
-          if (r[xx] != 0 && r[xx] != me) {
-            touches = true;
-            break;
-          }
-        }
-      }
-      if (touches) a[x] = 0;
-    }
-  }
+  // Over the (2d + 1)^2 window (clipped to the image) a pixel of sprite k sees another sprite iff
+  // the window's largest owner is above k or its smallest nonzero owner is below k.
+  const cv::Mat window = cv::getStructuringElement(cv::MORPH_RECT, cv::Size(2 * d + 1, 2 * d + 1));
+  cv::Mat nonzero = owner.clone();
+  nonzero.setTo(cv::Scalar(65535), owner == 0);
+  cv::Mat hi, lo;
+  cv::dilate(owner, hi, window);
+  cv::erode(nonzero, lo, window);
+  anomaly.setTo(cv::Scalar(0), (owner != 0) & ((hi != owner) | (lo != owner)));
 }
 
 Sample make_sample(const cv::Mat& image, const cv::Mat& table_mask,

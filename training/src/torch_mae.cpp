@@ -389,19 +389,19 @@ Result load_mae_weights(TorchMae& m, const std::string& dir) {
   const std::string path = (std::filesystem::path(dir) / "model.safetensors").string();
   auto st = anomnovic::runtime::SafeTensors::open(path);
   if (!st) return st.error();
-  torch::NoGradGuard no_grad;
   const auto params = m.named_parameters();
-  if (st->tensors().size() != params.size()) {
-    return make_error(Status::kShapeMismatch, path + ": expected " + std::to_string(params.size()) +
-                                                  " tensors (this model's parameters), got " +
-                                                  std::to_string(st->tensors().size()));
-  }
+  std::vector<anomnovic::runtime::TensorSpec> specs;
+  specs.reserve(params.size());
   for (const auto& item : params) {
-    const torch::Tensor& p = item.value();
-    std::vector<std::int64_t> shape(p.sizes().begin(), p.sizes().end());
-    torch::Tensor buf = torch::empty(p.sizes(), torch::kFloat);
-    if (auto r = st->read_f32(item.key(), shape, buf.data_ptr<float>()); !r) return r;
-    p.copy_(buf);
+    specs.push_back({item.key(), std::vector<std::int64_t>(item.value().sizes().begin(),
+                                                           item.value().sizes().end())});
+  }
+  if (auto r = anomnovic::runtime::check_tensors(*st, specs); !r) return r;
+  torch::NoGradGuard no_grad;
+  for (std::size_t i = 0; i < params.size(); ++i) {
+    torch::Tensor buf = torch::empty(params[i].value().sizes(), torch::kFloat);
+    if (auto r = st->read_f32(specs[i].name, specs[i].shape, buf.data_ptr<float>()); !r) return r;
+    params[i].value().copy_(buf);
   }
   return {};
 }

@@ -124,8 +124,8 @@ torch::Tensor patchify(const torch::Tensor& image, int patch_size);
 torch::Tensor shift_ensemble(TorchMae& m, const torch::Tensor& x, int per_axis);
 
 // Reads dir/model.safetensors (as export_mae writes it) into m's parameters: the file must hold
-// exactly m's parameters by name, each with its shape (F32, F16 or BF16); an Error names the
-// file and the tensor that differs (m is then partly overwritten).
+// exactly m's parameters by name, each with its shape (F32, F16 or BF16; runtime::check_tensors,
+// whose Error names the file and the tensor that differs; m is then unchanged).
 anomnovic::runtime::Result load_mae_weights(TorchMae& m, const std::string& dir);
 
 // Writes dir/model.safetensors (every named parameter, F32, in named_parameters() order)
