@@ -8,15 +8,16 @@
 #
 # Needs tools/fetch_data.sh to have run and `cmake --build --preset release`. Takes a few hours
 # on 2 cores; EPOCHS (first schedule, 40), EPOCHS2 and EPOCHS3 (the continuations, 70 and 100),
-# GAP_EPOCHS (the fine-tune with the boundary gap, 20; 0 skips it), PRESET and VARIANT can be
-# overridden from the environment.
+# GAP_STAGES (the fine-tunes with the boundary gap, gap:epochs:seed each, default
+# "2:20:1 3:20:2 4:20:3 5:20:4"; empty skips them), PRESET and VARIANT can be overridden from the
+# environment.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=${1:-build/workspace-mae-s-run}
 epochs=${EPOCHS:-40}
 epochs2=${EPOCHS2:-70}
 epochs3=${EPOCHS3:-100}
-gap_epochs=${GAP_EPOCHS:-20}
+gap_stages=${GAP_STAGES-2:20:1 3:20:2 4:20:3 5:20:4}
 preset=${PRESET:-s}
 variant=${VARIANT:-plain}
 bin=build/release/bin
@@ -48,18 +49,23 @@ fi
 [ "$done_epochs" -lt "$epochs" ] && train "$epochs"
 [ "$done_epochs" -lt "$epochs2" ] && [ "$epochs2" -gt "$epochs" ] && train "$epochs2"
 [ "$epochs3" -gt "$epochs2" ] && train "$epochs3"
-# Then a fine-tune from those weights with a fresh optimizer and schedule, the anomaly target
-# separating touching objects by a gap (--boundary-px 2; docs/training.md).
+# Then fine-tunes, each from the previous weights with a fresh optimizer and schedule, the anomaly
+# target separating touching objects by a gap (--boundary-px; docs/training.md). GAP_STAGES lists
+# them as gap:epochs:seed, in order.
 model="$work/mae/model"
-if [ "$gap_epochs" -gt 0 ]; then
+stage=0
+for spec in $gap_stages; do
+  IFS=: read -r gap gep gseed <<<"$spec"
+  stage=$((stage + 1))
+  out="$work/mae-gap$stage"
   resume=()
-  [ -f "$work/mae-gap/checkpoint/state.json" ] && resume=(--resume)
+  [ -f "$out/checkpoint/state.json" ] && resume=(--resume)
   env -u OPENBLAS_CORETYPE -u OPENBLAS_L2_SIZE OMP_WAIT_POLICY=PASSIVE OPENBLAS_NUM_THREADS=2 \
-    $bin/anomnovic-train mae --train "$work/train" --out "$work/mae-gap" --preset "$preset" \
-    --epochs "$gap_epochs" --warmup-epochs 1 --batch 32 --blr 1.6e-3 --seed 1 --threads 2 \
-    --init-weights "$work/mae/model" --boundary-px 2 "${resume[@]}"
-  model="$work/mae-gap/model"
-fi
+    $bin/anomnovic-train mae --train "$work/train" --out "$out" --preset "$preset" \
+    --epochs "$gep" --warmup-epochs 1 --batch 32 --blr 1.6e-3 --seed "$gseed" --threads 2 \
+    --init-weights "$model" --boundary-px "$gap" "${resume[@]}"
+  model="$out/model"
+done
 
 echo "== tune the localization thresholds on the validation set"
 # localize.json: the MAE window ensemble (2 x 2 sub-patch shifts on a 1.41x zoomed map, 16 MAE
