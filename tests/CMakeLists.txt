@@ -304,5 +304,5 @@ target_compile_definitions(test_shipped_model PRIVATE
   ANOMNOVIC_TRAIN_PATH="$<TARGET_FILE:anomnovic-train>"
   ANOMNOVIC_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/workspace-mae-s"
   ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
-  ANOMNOVIC_MIN_AP50=0.83 ANOMNOVIC_MIN_AP=0.50)
+  ANOMNOVIC_MIN_AP50=0.84 ANOMNOVIC_MIN_AP=0.53)
 add_dependencies(test_shipped_model anomnovic anomnovic-train)

@@ -1,8 +1,8 @@
 // The shipped workspace model end to end, through the user-facing tools only:
 // anomnovic-train workspace (fresh held-out test scenes, a seed never used for tuning) ->
 // anomnovic detect (models/workspace-mae-s with its localize.json) -> anomnovic eval
-// --class-agnostic, asserting AP50 and AP above floors set from the measured values in
-// models/workspace-mae-s/MODEL_CARD.md (with a margin for the small scene count).
+// --class-agnostic, asserting AP50 and AP above floors set from the values measured on these 20
+// scenes (models/workspace-mae-s/MODEL_CARD.md) minus a margin of about three objects.
 #include <gtest/gtest.h>
 #include <unistd.h>
 
@@ -17,7 +17,7 @@ namespace {
 namespace fs = std::filesystem;
 using anomnovic::testing::run_command;
 
-// Floors: the card's 200-scene test figures minus a margin for 20 scenes (4 arrangements).
+// Floors (tests/CMakeLists.txt): the 20 scenes' measured AP50 / AP minus about 0.03 / 0.04.
 constexpr double kMinAp50 = ANOMNOVIC_MIN_AP50;
 constexpr double kMinAp = ANOMNOVIC_MIN_AP;
 
