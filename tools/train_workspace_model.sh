@@ -56,6 +56,10 @@ model="$work/mae/model"
 stage=0
 for spec in $gap_stages; do
   IFS=: read -r gap gep gseed <<<"$spec"
+  if [ -z "$gseed" ]; then
+    echo "train_workspace_model.sh: GAP_STAGES entry '$spec': expected gap:epochs:seed" >&2
+    exit 2
+  fi
   stage=$((stage + 1))
   out="$work/mae-gap$stage"
   resume=()
