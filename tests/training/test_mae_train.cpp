@@ -277,6 +277,67 @@ TEST(TorchMaeMasked, ZeroRatioIsForwardAndMaskingChangesTheOutput) {
   EXPECT_GT((masked - full).abs().max().item<double>(), 1e-4);
 }
 
+// --init-grow: a model with more blocks than the file reads the file's blocks into its first
+// ones; the new blocks are the identity (their residual branches' last Linear zeroed), so the
+// grown model computes exactly what the file's model computes, and they still train.
+TEST(MaeLoadWeights, GrowAppendsIdentityBlocksThatTrain) {
+  const fs::path root = temp_dir("grow");
+  MaeConfig small = tiny_config();
+  small.enc_depth = 2;
+  TorchMae from(small, 4, MaeInit::kPerturbed);
+  from.eval();
+  ASSERT_TRUE(export_mae(from, small, (root / "small").string()));
+  MaeConfig deep = small;
+  deep.enc_depth = 3;
+  deep.dec_depth = 3;
+  TorchMae grown(deep, 9, MaeInit::kPerturbed);
+  grown.eval();
+  torch::manual_seed(2);
+  const torch::Tensor x = torch::randn({2, 3, 64, 64});
+  torch::Tensor want;
+  {
+    torch::NoGradGuard ng;
+    want = from.forward(x);
+  }
+  // Without grow the missing blocks are refused, naming a tensor of one.
+  auto refused = load_mae_weights(grown, (root / "small").string());
+  ASSERT_FALSE(refused);
+  EXPECT_NE(refused.error().message.find("blocks.2."), std::string::npos)
+      << refused.error().message;
+  ASSERT_TRUE(load_mae_weights(grown, (root / "small").string(), /*grow=*/true));
+  {
+    torch::NoGradGuard ng;
+    EXPECT_TRUE(torch::equal(grown.forward(x), want));
+  }
+  // Only the new blocks' attn.proj and mlp.fc2 are zero; their other weights keep the init.
+  for (const auto& p : grown.named_parameters()) {
+    const std::string& n = p.key();
+    const bool is_new = n.rfind("blocks.2.", 0) == 0 || n.rfind("decoder_blocks.1.", 0) == 0 ||
+                        n.rfind("decoder_blocks.2.", 0) == 0;
+    const bool zeroed = is_new && (n.find(".attn.proj.") != std::string::npos ||
+                                   n.find(".mlp.fc2.") != std::string::npos);
+    EXPECT_EQ(p.value().abs().max().item<float>() == 0.0f, zeroed) << n;
+  }
+  // The zeroed projections get a gradient: the new blocks are not dead.
+  grown.train();
+  grown.zero_grad();
+  grown.forward(x).square().mean().backward();
+  for (const char* n : {"blocks.2.attn.proj.weight", "blocks.2.mlp.fc2.weight",
+                        "decoder_blocks.2.attn.proj.weight", "decoder_blocks.1.mlp.fc2.weight"}) {
+    const torch::Tensor g = grown.named_parameters()[n].grad();
+    ASSERT_TRUE(g.defined()) << n;
+    EXPECT_GT(g.abs().max().item<float>(), 0.0f) << n;
+  }
+  // Growing never drops blocks: the deeper file into the smaller model is refused.
+  ASSERT_TRUE(export_mae(grown, deep, (root / "deep").string()));
+  TorchMae shallow(small, 4, MaeInit::kPerturbed);
+  auto dropped = load_mae_weights(shallow, (root / "deep").string(), /*grow=*/true);
+  ASSERT_FALSE(dropped);
+  EXPECT_NE(dropped.error().message.find("the file has 3 blocks, the model 2"), std::string::npos)
+      << dropped.error().message;
+  fs::remove_all(root);
+}
+
 // Writes a small synthetic workspace train dir and an object pool.
 void write_synthetic_workspace(const fs::path& root, int n) {
   fs::create_directories(root / "train" / "images");

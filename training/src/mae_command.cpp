@@ -77,6 +77,18 @@ int mae_main(int argc, char** argv) {
                  "stop at the first epoch end after this many minutes (resume later)");
   app.add_option("--init-weights", cfg.init_weights,
                  "start from this model directory's weights (same architecture; fine-tuning)");
+  app.add_flag("--init-grow", cfg.init_grow,
+               "--init-weights may have fewer encoder / decoder blocks (--enc-depth, "
+               "--dec-depth): the new ones are appended as the identity");
+  app.add_option("--crop-area-min", cfg.augment.crop_area_min,
+                 "random resized crop: smallest area fraction of the frame (a test-time window "
+                 "ensemble at zoom z sees windows of about 1 / z^2 of the frame)")
+      ->capture_default_str()
+      ->check(CLI::Range(0.01, 1.0));
+  app.add_option("--paste-size-max", cfg.augment.size_max,
+                 "largest long side of a pasted object, in output (MAE input) pixels")
+      ->capture_default_str()
+      ->check(CLI::Range(1.0, 1024.0));
   app.add_option("--boundary-px", cfg.augment.boundary_px,
                  "anomaly target: a gap of about 2N px between touching pasted objects (0: the "
                  "paper's target)")

@@ -254,10 +254,11 @@ Result train_mae(const MaeTrainConfig& cfg_in) {
 
   auto model = std::make_shared<TorchMae>(cfg.model, cfg.seed, MaeInit::kMae);
   if (!cfg.init_weights.empty()) {
-    if (auto r = load_mae_weights(*model, cfg.init_weights); !r) {
+    if (auto r = load_mae_weights(*model, cfg.init_weights, cfg.init_grow); !r) {
       return make_error(r.error().code, "--init-weights: " + r.error().message);
     }
-    std::fprintf(stderr, "weights from %s\n", cfg.init_weights.c_str());
+    std::fprintf(stderr, "weights from %s%s\n", cfg.init_weights.c_str(),
+                 cfg.init_grow ? " (new blocks start as the identity)" : "");
   }
   model->train();
   // MAE's optim_factory.add_weight_decay: no decay for biases and 1-D tensors (norms).

@@ -4,15 +4,19 @@
 #include <ATen/CPUGeneratorImpl.h>
 #include <torch/torch.h>
 
+#include <algorithm>
 #include <charconv>
 #include <cmath>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <map>
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <system_error>
+#include <utility>
+#include <vector>
 
 #include "anomnovic/runtime/safetensors.hpp"
 
@@ -385,23 +389,81 @@ Result export_mae(const TorchMae& m, const MaeConfig& cfg, const std::string& di
   return {};
 }
 
-Result load_mae_weights(TorchMae& m, const std::string& dir) {
+namespace {
+
+// "blocks.3.attn.qkv.weight" -> {"blocks", 3}; anything else -> {"", -1}.
+std::pair<std::string, long> block_of(const std::string& name) {
+  for (const char* prefix : {"decoder_blocks.", "blocks."}) {
+    const std::size_t n = std::strlen(prefix);
+    if (name.compare(0, n, prefix) != 0) continue;
+    const std::size_t dot = name.find('.', n);
+    if (dot == std::string::npos || dot == n) return {"", -1};
+    long index = 0;
+    for (std::size_t i = n; i < dot; ++i) {
+      if (name[i] < '0' || name[i] > '9') return {"", -1};
+      index = index * 10 + (name[i] - '0');
+    }
+    return {std::string(prefix, n - 1), index};
+  }
+  return {"", -1};
+}
+
+}  // namespace
+
+Result load_mae_weights(TorchMae& m, const std::string& dir, bool grow) {
   const std::string path = (std::filesystem::path(dir) / "model.safetensors").string();
   auto st = anomnovic::runtime::SafeTensors::open(path);
   if (!st) return st.error();
   const auto params = m.named_parameters();
+  // With grow: the blocks each stack holds in the file (the highest index + 1); the model's
+  // blocks at or beyond that are new and not read.
+  std::map<std::string, long> file_depth{{"blocks", 0}, {"decoder_blocks", 0}};
+  if (grow) {
+    for (const auto& t : st->tensors()) {
+      const auto [stack, index] = block_of(t.name);
+      if (index >= 0) file_depth[stack] = std::max(file_depth[stack], index + 1);
+    }
+    for (const auto& [stack, depth] : file_depth) {
+      const long model_depth = stack == "blocks" ? m.config().enc_depth : m.config().dec_depth;
+      if (depth > model_depth) {
+        return make_error(Status::kShapeMismatch,
+                          "'" + path + "': " + stack + ": the file has " + std::to_string(depth) +
+                              " blocks, the model " + std::to_string(model_depth) +
+                              " (--init-grow adds blocks, it does not drop them)");
+      }
+    }
+  }
+  const auto is_new = [&](const std::string& name) {
+    if (!grow) return false;
+    const auto [stack, index] = block_of(name);
+    return index >= 0 && index >= file_depth[stack];
+  };
   std::vector<anomnovic::runtime::TensorSpec> specs;
+  std::vector<std::size_t> read;  // indices into params of the tensors read from the file
   specs.reserve(params.size());
-  for (const auto& item : params) {
-    specs.push_back({item.key(), std::vector<std::int64_t>(item.value().sizes().begin(),
-                                                           item.value().sizes().end())});
+  for (std::size_t i = 0; i < params.size(); ++i) {
+    if (is_new(params[i].key())) continue;
+    specs.push_back({params[i].key(), std::vector<std::int64_t>(params[i].value().sizes().begin(),
+                                                                params[i].value().sizes().end())});
+    read.push_back(i);
   }
   if (auto r = anomnovic::runtime::check_tensors(*st, specs); !r) return r;
   torch::NoGradGuard no_grad;
-  for (std::size_t i = 0; i < params.size(); ++i) {
-    torch::Tensor buf = torch::empty(params[i].value().sizes(), torch::kFloat);
-    if (auto r = st->read_f32(specs[i].name, specs[i].shape, buf.data_ptr<float>()); !r) return r;
-    params[i].value().copy_(buf);
+  for (std::size_t k = 0; k < read.size(); ++k) {
+    auto& p = params[read[k]].value();
+    torch::Tensor buf = torch::empty(p.sizes(), torch::kFloat);
+    if (auto r = st->read_f32(specs[k].name, specs[k].shape, buf.data_ptr<float>()); !r) return r;
+    p.copy_(buf);
+  }
+  // A new block's residual branches end in attn.proj and mlp.fc2: zeroed, the block is the
+  // identity, so the grown model computes exactly what the file's model computed.
+  for (const auto& item : params) {
+    const std::string& name = item.key();
+    if (!is_new(name)) continue;
+    if (name.find(".attn.proj.") != std::string::npos ||
+        name.find(".mlp.fc2.") != std::string::npos) {
+      item.value().zero_();
+    }
   }
   return {};
 }

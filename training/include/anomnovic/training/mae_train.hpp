@@ -74,6 +74,9 @@ struct MaeTrainConfig {
   // start a new run (fine-tuning) instead of the random initialisation; a resumed run's
   // checkpoint replaces them. Empty: random.
   std::string init_weights;
+  // init_weights may have fewer encoder / decoder blocks than the model: the new blocks start
+  // as the identity (load_mae_weights's grow).
+  bool init_grow = false;
 };
 
 // Up to 8 samples as one PNG: rows input, target, table target, anomaly target (written to

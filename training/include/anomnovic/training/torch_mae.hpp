@@ -126,7 +126,11 @@ torch::Tensor shift_ensemble(TorchMae& m, const torch::Tensor& x, int per_axis);
 // Reads dir/model.safetensors (as export_mae writes it) into m's parameters: the file must hold
 // exactly m's parameters by name, each with its shape (F32, F16 or BF16; runtime::check_tensors,
 // whose Error names the file and the tensor that differs; m is then unchanged).
-anomnovic::runtime::Result load_mae_weights(TorchMae& m, const std::string& dir);
+// grow: m may have more encoder and / or decoder blocks than the file (the file's blocks of
+// each stack are read into m's first ones); every block beyond them keeps m's initialisation
+// except attn.proj and mlp.fc2 (weights and biases), which are zeroed, so that it is the
+// identity and m computes exactly what the file's model computes (fine-tuning a deeper model).
+anomnovic::runtime::Result load_mae_weights(TorchMae& m, const std::string& dir, bool grow = false);
 
 // Writes dir/model.safetensors (every named parameter, F32, in named_parameters() order)
 // and dir/config.json ("architecture": "mae_vit", sizes, encoder/decoder, mlp_ratio,
