@@ -293,9 +293,9 @@ target_compile_definitions(test_workspace PRIVATE
 add_dependencies(test_workspace anomnovic-train)
 
 # The shipped workspace model end to end (issue 4): fresh test scenes -> detect -> eval.
-# Floors: models/workspace-mae-s/MODEL_CARD.md's measured AP50 0.844 / AP 0.529 on these 20 scenes
-# (0.738 / 0.417 on the 200 test scenes) minus a margin; session 8's files score 0.801 / 0.492
-# here, session 7's (no variants) 0.699 / 0.376, session 6's files (70 epochs, no learned score)
+# Floors: models/workspace-mae-s/MODEL_CARD.md's measured AP50 0.889 / AP 0.567 on these 20 scenes
+# (0.841 / 0.518 on the 200 test scenes) minus a margin; session 14's model scores 0.867 / 0.573
+# here, session 8's files 0.801 / 0.492, session 7's (no variants) 0.699 / 0.376, session 6's files (70 epochs, no learned score)
 # 0.596 / 0.295, session 4's one-pass thresholds 0.342 / 0.133, a broken or random model ~0.
 anomnovic_add_test(test_shipped_model model training/test_shipped_model.cpp)
 target_link_libraries(test_shipped_model PRIVATE nlohmann_json::nlohmann_json)
@@ -304,5 +304,5 @@ target_compile_definitions(test_shipped_model PRIVATE
   ANOMNOVIC_TRAIN_PATH="$<TARGET_FILE:anomnovic-train>"
   ANOMNOVIC_MODEL_DIR="${PROJECT_SOURCE_DIR}/models/workspace-mae-s"
   ANOMNOVIC_DATA_DIR="${PROJECT_SOURCE_DIR}/data"
-  ANOMNOVIC_MIN_AP50=0.84 ANOMNOVIC_MIN_AP=0.53)
+  ANOMNOVIC_MIN_AP50=0.86 ANOMNOVIC_MIN_AP=0.53)
 add_dependencies(test_shipped_model anomnovic anomnovic-train)
