@@ -89,7 +89,8 @@ done
 
 echo "== tune the localization thresholds on the validation set"
 # localize.json: the MAE window ensemble (2 x 2 sub-patch shifts on a 2x zoomed map, 16 MAE
-# passes a frame; docs/localization.md); localize-plain.json: one MAE pass, for tight latency.
+# passes a frame; docs/localization.md; zoom 2 needs the z stage's crops, weights trained only on
+# the default crops do better at --zoom 1.41); localize-plain.json: one MAE pass, for tight latency.
 # Each ends with the learned box score (step 11), kept if it wins in 2-fold cross-validation, then
 # the threshold variants, the pool trees, the box refinement and the learned ranking (step 12),
 # each chosen or kept by the same cross-validation.
