@@ -396,13 +396,10 @@ std::pair<std::string, long> block_of(const std::string& name) {
   for (const char* prefix : {"decoder_blocks.", "blocks."}) {
     const std::size_t n = std::strlen(prefix);
     if (name.compare(0, n, prefix) != 0) continue;
-    const std::size_t dot = name.find('.', n);
-    if (dot == std::string::npos || dot == n) return {"", -1};
-    long index = 0;
-    for (std::size_t i = n; i < dot; ++i) {
-      if (name[i] < '0' || name[i] > '9') return {"", -1};
-      index = index * 10 + (name[i] - '0');
-    }
+    const char* end = name.data() + name.size();
+    long index = -1;
+    const auto [p, ec] = std::from_chars(name.data() + n, end, index);
+    if (ec != std::errc{} || p == end || *p != '.') return {"", -1};
     return {std::string(prefix, n - 1), index};
   }
   return {"", -1};
